@@ -1,0 +1,5 @@
+"""``python -m bench_server`` runs the command-line interface."""
+
+from bench_server.cli import main
+
+raise SystemExit(main())

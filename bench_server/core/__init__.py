@@ -1,0 +1,5 @@
+"""Core types shared by every layer (standard library only)."""
+
+from bench_server.core.errors import BenchError, ConfigError
+
+__all__ = ["BenchError", "ConfigError"]

@@ -1,0 +1,41 @@
+"""Exception hierarchy of bench-server.
+
+Every exception the project raises on purpose derives from :class:`BenchError`, so a caller
+can catch the project's own faults in one place.  Bad arguments to a function raise
+:class:`ValueError` as usual.
+
+Scenarios:
+
+* :class:`ConfigError` -- a configuration file or a command-line override is malformed or
+  physically impossible.  It carries the source (file or option), the dotted field path and
+  the reason, and renders as one line ``source: field: reason``.  The CLI prints that line and
+  exits with code 2.
+"""
+
+from __future__ import annotations
+
+
+class BenchError(Exception):
+    """Root of every exception raised deliberately by bench-server."""
+
+
+class ConfigError(BenchError):
+    """A configuration value is malformed or physically impossible.
+
+    :param source: the file path (or ``option --name``) the value came from.
+    :param field: dotted path of the offending field, e.g. ``friction.k_pi_n_s_m``;
+        empty when the whole file is at fault (unreadable, bad TOML syntax).
+    :param reason: a human-readable explanation, including bounds where they apply.
+    """
+
+    def __init__(self, source: str, field: str, reason: str) -> None:
+        self.source = source
+        self.field = field
+        self.reason = reason
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        """Return the one-line rendering ``source: field: reason``."""
+        if self.field:
+            return f"{self.source}: {self.field}: {self.reason}"
+        return f"{self.source}: {self.reason}"
