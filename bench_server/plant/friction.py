@@ -1,0 +1,213 @@
+"""Friction models of paper section 2.2, one implementation for linear and rotational contacts.
+
+Sign convention: ``v_rel`` is the speed of the body (or the driving shaft) relative to the
+contact partner; the returned force acts *against* the body, so the body's equation is
+``m dv/dt = f_applied - f_fric`` (paper Fig. 11).  For a rotational contact read force as
+torque, mass as inertia, and speed as angular speed; the characteristic's ``geometry`` then
+holds ``N (r_i + r_a)/2`` so that the limit is the clutch capacity of eq. 6.
+
+Three models:
+
+* :class:`KpkiFriction` -- the extended kpki model (paper Figs. 7 and 8, DOMAIN.md 2.2)::
+
+      u      = K_PI (v_rel + x_I)
+      F_lim  = F_stick            in STICK mode,  mu_slip(|v_rel|) geometry F_N in SLIP mode
+      F_fric = clip(u, -F_lim, +F_lim)
+      dx_I/dt = (v_rel + (F_fric - u) / (K_PI Ni)) / Ti       (LimPID anti-windup)
+      STICK -> SLIP when |v_rel| > v0+,  SLIP -> STICK when |v_rel| < v0-
+
+  While the limiter is inactive the integrator drives ``v_rel`` to zero: true sticking to the
+  loop's tracking error (``dF/dt * Ti / K_PI`` for a force ramp), with no events.
+* :class:`TanhFriction` -- the classical static model of eq. 7,
+  ``F = tanh(v_rel / v0) mu(v_rel) F_N``, with a continuous peaked characteristic.
+* :class:`EventFriction` -- a fixed-step event model in the style of the Modelica clutch
+  (Otter et al. 1999): a zero crossing of ``v_rel`` is detected one step late, then the
+  relative acceleration is held at zero (the friction force equals the force needed, so the
+  residual speed at the event stays) until that force exceeds the stick limit.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from bench_server.plant.params import FrictionCharacteristic, KpkiParams
+
+
+class FrictionMode(StrEnum):
+    """Limit level of the kpki hysteresis (paper Fig. 8)."""
+
+    STICK = "stick"
+    SLIP = "slip"
+
+
+def clutch_capacity_nm(
+    n_surfaces: int, r_inner_m: float, r_outer_m: float, mu: float, f_normal_n: float
+) -> float:
+    """Return the torque capacity ``T_cap = N (r_i + r_a)/2 mu F_N`` of paper eq. 6.
+
+    :raises ValueError: for a non-positive surface count or radii with ``r_inner > r_outer``.
+    """
+    if n_surfaces <= 0:
+        raise ValueError(f"n_surfaces must be positive, got {n_surfaces}")
+    if not 0.0 <= r_inner_m <= r_outer_m:
+        raise ValueError(f"need 0 <= r_inner <= r_outer, got {r_inner_m}, {r_outer_m}")
+    return n_surfaces * (r_inner_m + r_outer_m) / 2.0 * mu * f_normal_n
+
+
+class KpkiFriction:
+    """Extended kpki friction element (a limited PI controller on the relative speed).
+
+    :param params: PI gain, integral time, anti-windup factor and hysteresis speeds.
+    :param characteristic: stick and slip levels and the contact geometry.
+    """
+
+    __slots__ = (
+        "_char",
+        "_k",
+        "_kni",
+        "_ti",
+        "_v0m",
+        "_v0p",
+        "force",
+        "mode",
+        "saturated",
+        "x_i",
+    )
+
+    def __init__(self, params: KpkiParams, characteristic: FrictionCharacteristic) -> None:
+        """Create the element stuck, with an empty integrator."""
+        self._k = params.k_pi
+        self._kni = params.k_pi * params.ni
+        self._ti = params.ti_s
+        self._v0p = params.v0_plus
+        self._v0m = params.v0_minus
+        self._char = characteristic
+        self.mode = FrictionMode.STICK
+        self.x_i = 0.0
+        self.force = 0.0
+        self.saturated = False
+
+    def reset(self) -> None:
+        """Return to the stuck, unloaded initial state."""
+        self.mode = FrictionMode.STICK
+        self.x_i = 0.0
+        self.force = 0.0
+        self.saturated = False
+
+    @property
+    def stuck(self) -> bool:
+        """True while the element holds (stick level, limiter inactive)."""
+        return self.mode is FrictionMode.STICK and not self.saturated
+
+    def step(self, v_rel: float, f_normal: float, dt_s: float) -> float:
+        """Return the friction force for this step and advance the integrator.
+
+        :param v_rel: relative speed at the start of the step.
+        :param f_normal: normal force pressing the contact (>= 0).
+        :param dt_s: step size.
+        """
+        speed = -v_rel if v_rel < 0.0 else v_rel
+        if self.mode is FrictionMode.STICK:
+            if speed > self._v0p:
+                self.mode = FrictionMode.SLIP
+        elif speed < self._v0m:
+            self.mode = FrictionMode.STICK
+        char = self._char
+        if self.mode is FrictionMode.STICK:
+            lim = char.geometry * char.mu_static * f_normal
+        else:
+            lim = char.geometry * char.mu_slip(speed) * f_normal
+        u = self._k * (v_rel + self.x_i)
+        f = lim if u > lim else (-lim if u < -lim else u)
+        self.saturated = f != u
+        self.x_i += dt_s * (v_rel + (f - u) / self._kni) / self._ti
+        self.force = f
+        return f
+
+
+class TanhFriction:
+    """Classical friction model of paper eq. 7 (static, mass free; no true sticking).
+
+    :param v0: speed scale of the tanh.
+    :param characteristic: continuous peaked characteristic (``stribeck_speed``).
+    """
+
+    __slots__ = ("_char", "_v0", "force")
+
+    def __init__(self, v0: float, characteristic: FrictionCharacteristic) -> None:
+        """Create the model; it has no internal state besides the last force."""
+        if v0 <= 0.0:
+            raise ValueError(f"v0 must be positive, got {v0}")
+        self._v0 = v0
+        self._char = characteristic
+        self.force = 0.0
+
+    def mu(self, speed: float) -> float:
+        """Return the continuous coefficient with its peak at zero speed."""
+        c = self._char
+        slip = c.mu_slip(speed)
+        return slip + (c.mu_static - slip) * math.exp(-speed / c.stribeck_speed)
+
+    def step(self, v_rel: float, f_normal: float, dt_s: float) -> float:
+        """Return ``tanh(v/v0) mu(|v|) geometry F_N`` (``dt_s`` is unused: no state)."""
+        speed = abs(v_rel)
+        f = math.tanh(v_rel / self._v0) * self.mu(speed) * self._char.geometry * f_normal
+        self.force = f
+        return f
+
+
+class EventFriction:
+    """Fixed-step event-based friction in the style of the Modelica clutch.
+
+    Unlike the two models above it needs the force the rest of the system applies to the
+    contact (``f_applied``): the stuck element returns exactly that force, so that the
+    relative acceleration is zero.  This is the "mass-integrated" information the paper says
+    does not scale to many coupled clutches.
+
+    :param characteristic: stick limit (break-away) and slip level.
+    """
+
+    __slots__ = ("_char", "_dir", "_moved", "force", "stuck")
+
+    def __init__(self, characteristic: FrictionCharacteristic) -> None:
+        """Create the element stuck."""
+        self._char = characteristic
+        self.stuck = True
+        self._dir = 0.0
+        self._moved = False
+        self.force = 0.0
+
+    def reset(self) -> None:
+        """Return to the stuck initial state."""
+        self.stuck = True
+        self._dir = 0.0
+        self._moved = False
+        self.force = 0.0
+
+    def step(self, v_rel: float, f_normal: float, f_applied: float, dt_s: float) -> float:
+        """Return the friction force for this step (``dt_s`` is unused: no integrator).
+
+        :param v_rel: relative speed at the start of the step.
+        :param f_normal: normal force.
+        :param f_applied: force the rest of the system applies in the direction of ``v_rel``.
+        :param dt_s: step size.
+        """
+        char = self._char
+        if not self.stuck and (v_rel * self._dir > 0.0):
+            self._moved = True
+        elif not self.stuck and self._moved:
+            # zero crossing detected one step late: stick with the residual speed
+            self.stuck = True
+        if self.stuck:
+            if abs(f_applied) <= char.stick_limit(f_normal):
+                self.force = f_applied
+                return f_applied
+            self.stuck = False
+            self._dir = 1.0 if f_applied > 0.0 else -1.0
+            self._moved = v_rel * self._dir > 0.0
+        f = self._dir * char.slip_limit(abs(v_rel), f_normal)
+        self.force = f
+        return f
