@@ -1,0 +1,142 @@
+"""Pydantic models of the bench configuration (TOML), with units in every field name.
+
+Every model forbids unknown keys and is frozen.  Single-field limits (positive masses, times,
+...) are pydantic constraints; the physics that ties several fields together (plateau order,
+hysteresis order, the kpki non-oscillation bound, explicit-Euler stability) is checked by
+:func:`bench_server.config.checks.physics_errors` so that every error can name its field.
+Defaults are the values of DOMAIN.md 5.5 and the paper's friction set-up.
+"""
+
+from __future__ import annotations
+
+from itertools import pairwise
+from typing import Self
+
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class SolverConfig(_Model):
+    """Fixed-step integration of the plant."""
+
+    step_s: float = Field(
+        1e-4, gt=0.0, le=1e-2, description="explicit-Euler step h of the plant (paper: 1e-4 s)"
+    )
+
+
+class Pt2Config(_Model):
+    """Second-order lag of one pressure build-up phase."""
+
+    omega_rad_s: float = Field(gt=0.0, description="natural angular frequency w0 of the PT2")
+    damping: float = Field(gt=0.0, description="damping ratio zeta of the PT2")
+
+
+class ValveConfig(_Model):
+    """Valve characteristic: ECU valve command -> actuator target pressure p_set."""
+
+    current_ma: tuple[StrictFloat, ...] = Field(
+        (0.0, 1000.0),
+        min_length=2,
+        strict=False,  # TOML arrays are lists; the items stay strict floats
+        description="valve command breakpoints (solenoid current, mA), strictly increasing",
+    )
+    pressure_bar: tuple[StrictFloat, ...] = Field(
+        (0.0, 16.0),
+        min_length=2,
+        strict=False,
+        description="target pressure p_set at each breakpoint (bar, gauge)",
+    )
+
+    @model_validator(mode="after")
+    def _table_shape(self) -> Self:
+        if len(self.current_ma) != len(self.pressure_bar):
+            raise ValueError(
+                f"current_ma has {len(self.current_ma)} entries, "
+                f"pressure_bar has {len(self.pressure_bar)}"
+            )
+        if any(b <= a for a, b in pairwise(self.current_ma)):
+            raise ValueError("current_ma must be strictly increasing")
+        if min(self.pressure_bar) < 0.0:
+            raise ValueError("pressure_bar must not be negative")
+        return self
+
+
+class ActuatorConfig(_Model):
+    """Hydraulic clutch actuator (paper 2.1); defaults from DOMAIN.md 5.5."""
+
+    p_base_bar: float = Field(0.2, ge=0.0, description="base pressure p_b of state S1 (bar)")
+    p_rs_apply_bar: float = Field(
+        1.5, gt=0.0, description="apply plateau p_rs^a at the end of the stroke (bar)"
+    )
+    dp_rs_apply_bar: float = Field(
+        0.2, ge=0.0, description="rise dp_rs^a of the apply plateau over the stroke (bar)"
+    )
+    p_rs_release_bar: float = Field(
+        1.1, gt=0.0, description="release plateau p_rs^d at the start of the return (bar)"
+    )
+    dp_rs_release_bar: float = Field(
+        0.2, ge=0.0, description="fall dp_rs^d of the release plateau over the stroke (bar)"
+    )
+    t_gap_s: float = Field(0.3, gt=0.0, description="time t_gap to cover the gap (s)")
+    p_max_bar: float = Field(20.0, gt=0.0, description="largest actuator pressure (bar)")
+    pre_gap_pt2: Pt2Config = Field(
+        Pt2Config(omega_rad_s=100.0, damping=0.9),
+        description="PT2 of the build-up before the gap is covered (weight 1 - s)",
+    )
+    post_gap_pt2: Pt2Config = Field(
+        Pt2Config(omega_rad_s=50.0, damping=1.0),
+        description="PT2 of the build-up after the gap is covered (weight s)",
+    )
+    valve: ValveConfig = Field(ValveConfig(), description="valve command -> p_set table")
+
+
+class KpkiConfig(_Model):
+    """Extended kpki friction of the reference linear contact (paper 2.2)."""
+
+    k_pi_n_s_m: float = Field(600.0, gt=0.0, description="PI gain K_PI (N*s/m)")
+    ti_s: float = Field(2e-3, gt=0.0, description="PI integral time Ti (s); paper: 20 h")
+    ni: float = Field(
+        0.9, gt=0.0, description="anti-windup factor Ni (tracking time Ni*Ti), as Modelica LimPID"
+    )
+    v0_plus_m_s: float = Field(5e-4, gt=0.0, description="stick -> slip switch speed v0+ (m/s)")
+    v0_minus_m_s: float = Field(
+        1e-5, gt=0.0, description="slip -> stick switch speed v0- (m/s), below v0+"
+    )
+
+
+class FrictionBenchmarkConfig(_Model):
+    """Haessig-Friedland mass-spring stick-slip set-up (paper Fig. 9, DOMAIN.md 3.2)."""
+
+    mass_kg: float = Field(0.1, gt=0.0, description="sliding mass m (kg)")
+    spring_n_m: float = Field(100.0, gt=0.0, description="spring stiffness c (N/m)")
+    f_stick_n: float = Field(0.25, gt=0.0, description="peak (stick) friction force (N)")
+    f_slip_n: float = Field(0.2, gt=0.0, description="slip friction force (N), <= f_stick_n")
+    drive_speed_m_s: float = Field(
+        2e-3, gt=0.0, description="speed of the spring's free end v_d (m/s), inferred 2 mm/s"
+    )
+    duration_s: float = Field(6.0, gt=0.0, le=600.0, description="simulated time (s)")
+    tanh_v0_m_s: float = Field(
+        2.5e-4, gt=0.0, description="speed scale v0 of the classical tanh model (m/s)"
+    )
+    stribeck_speed_m_s: float = Field(
+        1e-3, gt=0.0, description="decay speed of the tanh model's friction peak (m/s)"
+    )
+    settle_s: float = Field(
+        0.02,
+        ge=0.0,
+        description="time after coming to rest excluded from the stick-speed figure (s)",
+    )
+
+
+class BenchConfig(_Model):
+    """Whole configuration file (``configs/bench.toml``)."""
+
+    solver: SolverConfig = Field(SolverConfig(), description="plant solver")
+    actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")
+    friction: KpkiConfig = Field(KpkiConfig(), description="kpki friction parameters")
+    friction_benchmark: FrictionBenchmarkConfig = Field(
+        FrictionBenchmarkConfig(), description="mass-spring friction experiment"
+    )
