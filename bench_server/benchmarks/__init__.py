@@ -1,0 +1,1 @@
+"""Micro-benchmarks printed as JSON (timing goals are benchmarks, never test thresholds)."""

@@ -1,0 +1,210 @@
+"""Command-line interface: ``bench-server``.
+
+Sub-commands::
+
+    bench-server check-config FILE [--print]
+    bench-server experiment friction        [--config FILE] [--json] [--out DIR] [set-up options]
+    bench-server experiment friction-steps  [--config FILE] [--json] [--out DIR]
+    bench-server experiment actuator        [--config FILE] [--json] [--out DIR] [--p-set BAR]
+    bench-server bench components           [--json] [--steps N] [--repeat N]
+
+Exit codes: 0 success, 2 bad configuration or usage (one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from bench_server import __version__
+from bench_server.config.loader import load_config
+from bench_server.core.errors import ConfigError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+
+    from bench_server.config.schema import BenchConfig
+
+#: friction set-up options: (flag, dotted config field, help)
+FRICTION_OPTIONS: tuple[tuple[str, str, str], ...] = (
+    ("--mass", "friction_benchmark.mass_kg", "sliding mass m (kg)"),
+    ("--spring", "friction_benchmark.spring_n_m", "spring stiffness c (N/m)"),
+    ("--velocity", "friction_benchmark.drive_speed_m_s", "spring-end speed v_d (m/s)"),
+    ("--f-stick", "friction_benchmark.f_stick_n", "stick (peak) friction force (N)"),
+    ("--f-slip", "friction_benchmark.f_slip_n", "slip friction force (N)"),
+    ("--duration", "friction_benchmark.duration_s", "simulated time (s)"),
+    ("--tanh-v0", "friction_benchmark.tanh_v0_m_s", "tanh model speed scale v0 (m/s)"),
+    ("--h", "solver.step_s", "explicit-Euler step (s)"),
+    ("--k-pi", "friction.k_pi_n_s_m", "kpki PI gain K_PI (N*s/m)"),
+    ("--ti", "friction.ti_s", "kpki integral time Ti (s)"),
+    ("--v0-plus", "friction.v0_plus_m_s", "stick -> slip speed v0+ (m/s)"),
+    ("--v0-minus", "friction.v0_minus_m_s", "slip -> stick speed v0- (m/s)"),
+)
+
+
+def _finite(obj: Any) -> Any:
+    """Replace non-finite floats by ``None`` so that the output is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def _flat(obj: Any, prefix: str = "") -> list[str]:
+    if isinstance(obj, dict):
+        lines: list[str] = []
+        for k, v in obj.items():
+            lines += _flat(v, f"{prefix}.{k}" if prefix else str(k))
+        return lines
+    if isinstance(obj, list) and obj and isinstance(obj[0], dict):
+        lines = []
+        for i, v in enumerate(obj):
+            lines += _flat(v, f"{prefix}[{i}]")
+        return lines
+    if isinstance(obj, float):
+        return [f"{prefix} = {obj:.6g}"]
+    return [f"{prefix} = {obj}"]
+
+
+def _emit(result: dict[str, Any], as_json: bool) -> None:
+    clean = _finite(result)
+    if as_json:
+        print(json.dumps(clean, indent=2, allow_nan=False))
+    else:
+        print("\n".join(_flat(clean)))
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, tuple[object, str]]:
+    out: dict[str, tuple[object, str]] = {}
+    for flag, dotted, _help in FRICTION_OPTIONS:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"), None)
+        if value is not None:
+            out[dotted] = (value, flag)
+    return out
+
+
+def _config(args: argparse.Namespace) -> BenchConfig:
+    return load_config(args.config, _overrides(args))
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    cfg = load_config(args.file)
+    if args.print:
+        print(json.dumps(cfg.model_dump(mode="json"), indent=2))
+    else:
+        print(f"{args.file}: ok")
+    return 0
+
+
+def _with_figures(
+    args: argparse.Namespace, result: dict[str, Any], draw: Callable[[Path], list[Path]]
+) -> None:
+    if args.out is not None:
+        result["figures"] = [str(p) for p in draw(Path(args.out))]
+
+
+def _cmd_friction(args: argparse.Namespace) -> int:
+    from bench_server.experiments import figures, friction
+
+    result, traces = friction.run(_config(args))
+    _with_figures(args, result, lambda out: figures.friction_figure(traces, out))
+    _emit(result, args.json)
+    return 0
+
+
+def _cmd_friction_steps(args: argparse.Namespace) -> int:
+    from bench_server.experiments import figures, friction_steps
+
+    result, traces = friction_steps.run(_config(args))
+    _with_figures(args, result, lambda out: figures.friction_steps_figure(traces, out))
+    _emit(result, args.json)
+    return 0
+
+
+def _cmd_actuator(args: argparse.Namespace) -> int:
+    from bench_server.experiments import actuator, figures
+
+    if not math.isfinite(args.p_set) or args.p_set <= 0.0:
+        raise ConfigError(
+            "option --p-set", "p_set_bar", f"must be a positive pressure, got {args.p_set}"
+        )
+    result, traces = actuator.run(load_config(args.config), p_set_bar=args.p_set)
+    _with_figures(args, result, lambda out: figures.actuator_figure(traces, out))
+    _emit(result, args.json)
+    return 0
+
+
+def _cmd_bench_components(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import components
+
+    if args.steps <= 0 or args.repeat <= 0:
+        raise ConfigError("command line", "--steps/--repeat", "must be positive integers")
+    _emit(components.run(steps=args.steps, repeat=args.repeat), args.json)
+    return 0
+
+
+def _common(p: argparse.ArgumentParser, config: bool = True, out: bool = True) -> None:
+    if config:
+        p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    if out:
+        p.add_argument("--out", metavar="DIR", help="write PNG figures into DIR")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``bench-server``."""
+    parser = argparse.ArgumentParser(
+        prog="bench-server",
+        description="Virtual end-of-line test bench for a 9-speed automatic transmission.",
+    )
+    parser.add_argument("--version", action="version", version=f"bench-server {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    chk = sub.add_parser("check-config", help="validate a configuration file")
+    chk.add_argument("file", metavar="FILE")
+    chk.add_argument("--print", action="store_true", help="print the resolved configuration")
+    chk.set_defaults(func=_cmd_check)
+
+    exp = sub.add_parser("experiment", help="reproduce a component experiment of the paper")
+    exp_sub = exp.add_subparsers(dest="experiment", required=True)
+    fr = exp_sub.add_parser("friction", help="mass-spring stick-slip benchmark (Figs. 9, 10)")
+    _common(fr)
+    for flag, dotted, help_ in FRICTION_OPTIONS:
+        fr.add_argument(flag, type=float, metavar="X", help=f"{help_} [{dotted}]")
+    fr.set_defaults(func=_cmd_friction)
+    fs = exp_sub.add_parser("friction-steps", help="v0+/v0- calibration by force steps (Fig. 12)")
+    _common(fs)
+    fs.set_defaults(func=_cmd_friction_steps)
+    ac = exp_sub.add_parser("actuator", help="actuator scenarios I-III (Figs. 4, 5)")
+    _common(ac)
+    ac.add_argument("--p-set", type=float, default=8.0, metavar="BAR", help="target pressure")
+    ac.set_defaults(func=_cmd_actuator)
+
+    bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    comp = bench_sub.add_parser("components", help="ns per step of one actuator / friction")
+    _common(comp, config=False, out=False)
+    comp.add_argument("--steps", type=int, default=100_000, help="steps per run")
+    comp.add_argument("--repeat", type=int, default=7, help="runs (median reported)")
+    comp.set_defaults(func=_cmd_bench_components)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; return the process exit code."""
+    args = build_parser().parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except ConfigError as err:
+        print(f"bench-server: {err.line()}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

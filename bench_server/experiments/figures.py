@@ -1,0 +1,92 @@
+"""PNG figures of the experiments (matplotlib, Agg backend, no display needed)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from matplotlib.figure import Figure
+
+    from bench_server.experiments.actuator import ActuatorTrace
+    from bench_server.experiments.friction import Trace
+    from bench_server.experiments.friction_steps import StepTrace
+
+
+def _figure(rows: int, cols: int, size: tuple[float, float]) -> Figure:
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    fig.subplots(rows, cols, squeeze=False)
+    return fig
+
+
+def _save(fig: Figure, out: Path, name: str) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / name
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def friction_figure(traces: dict[str, Trace], out: Path) -> list[Path]:
+    """Spring and friction force per model over time (paper Fig. 10) and |v| (log scale)."""
+    fig = _figure(len(traces), 2, (12.0, 3.0 * len(traces)))
+    axes = fig.axes
+    for row, (name, tr) in enumerate(traces.items()):
+        ax_f, ax_v = axes[2 * row], axes[2 * row + 1]
+        ax_f.plot(tr.t_s, tr.f_spring_n, label="spring force F_c")
+        ax_f.plot(tr.t_s, tr.f_fric_n, label="friction force F", alpha=0.8)
+        ax_f.set_title(f"{name}: forces")
+        ax_f.set_xlabel("t / s")
+        ax_f.set_ylabel("F / N")
+        ax_f.legend(loc="lower right")
+        ax_v.semilogy(tr.t_s, np.maximum(np.abs(tr.v_m_s), 1e-12))
+        ax_v.set_title(f"{name}: |v_rel|")
+        ax_v.set_xlabel("t / s")
+        ax_v.set_ylabel("|v| / (m/s)")
+        ax_v.set_ylim(1e-9, 1e-1)
+    return [_save(fig, out, "friction.png")]
+
+
+def friction_steps_figure(traces: dict[str, StepTrace], out: Path) -> list[Path]:
+    """Relative speed and friction force after the force steps (paper Fig. 12)."""
+    fig = _figure(2, len(traces), (4.5 * len(traces), 6.0))
+    axes = fig.axes
+    n = len(traces)
+    for col, (name, tr) in enumerate(traces.items()):
+        ax_v, ax_f = axes[col], axes[n + col]
+        ax_v.plot(tr.t_s * 1e3, tr.v_m_s)
+        ax_v.set_title(f"{name}: v_rel")
+        ax_v.set_ylabel("v / (m/s)")
+        ax_f.plot(tr.t_s * 1e3, tr.f_fric_n, color="C1")
+        ax_f.set_title(f"{name}: friction force")
+        ax_f.set_xlabel("t / ms")
+        ax_f.set_ylabel("F / N")
+    return [_save(fig, out, "friction_steps.png")]
+
+
+def actuator_figure(traces: dict[str, ActuatorTrace], out: Path) -> list[Path]:
+    """Pressure, gap variable s and active state per scenario (paper Figs. 4 and 5)."""
+    fig = _figure(3, len(traces), (4.5 * len(traces), 8.0))
+    axes = fig.axes
+    n = len(traces)
+    for col, (name, tr) in enumerate(traces.items()):
+        ax_p, ax_s, ax_st = axes[col], axes[n + col], axes[2 * n + col]
+        ax_p.plot(tr.t_s, tr.pressure_bar, label="p_s")
+        ax_p.plot(tr.t_s, tr.p_set_bar, "--", label="p_set", alpha=0.6)
+        ax_p.set_ylim(0.0, 3.0)
+        ax_p.set_title(f"scenario {name}: pressure (zoom)")
+        ax_p.set_ylabel("p / bar")
+        ax_p.legend(loc="upper right")
+        ax_s.plot(tr.t_s, tr.s, color="C2")
+        ax_s.set_ylabel("s")
+        ax_st.step(tr.t_s, tr.state + 1, where="post", color="C3")
+        ax_st.set_yticks([1, 2, 3, 4], ["S1", "S2", "S3", "S4"])
+        ax_st.set_xlabel("t / s")
+    return [_save(fig, out, "actuator.png")]
