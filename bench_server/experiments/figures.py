@@ -73,17 +73,20 @@ def friction_steps_figure(traces: dict[str, StepTrace], out: Path) -> list[Path]
 
 def actuator_figure(traces: dict[str, ActuatorTrace], out: Path) -> list[Path]:
     """Pressure, gap variable s and active state per scenario (paper Figs. 4 and 5)."""
-    fig = _figure(3, len(traces), (4.5 * len(traces), 8.0))
+    fig = _figure(4, len(traces), (4.5 * len(traces), 10.0))
     axes = fig.axes
     n = len(traces)
     for col, (name, tr) in enumerate(traces.items()):
-        ax_p, ax_s, ax_st = axes[col], axes[n + col], axes[2 * n + col]
-        ax_p.plot(tr.t_s, tr.pressure_bar, label="p_s")
-        ax_p.plot(tr.t_s, tr.p_set_bar, "--", label="p_set", alpha=0.6)
-        ax_p.set_ylim(0.0, 3.0)
-        ax_p.set_title(f"scenario {name}: pressure (zoom)")
+        ax_full, ax_p, ax_s, ax_st = (axes[k * n + col] for k in range(4))
+        ax_full.plot(tr.t_s, tr.pressure_bar, label="p_s")
+        ax_full.plot(tr.t_s, tr.p_set_bar, "--", label="p_set", alpha=0.6)
+        ax_full.set_title(f"scenario {name}: pressure")
+        ax_full.set_ylabel("p / bar")
+        ax_full.legend(loc="upper right")
+        ax_p.plot(tr.t_s, tr.pressure_bar)
+        ax_p.set_ylim(0.0, 2.0)
+        ax_p.set_title("plateaus (zoom)")
         ax_p.set_ylabel("p / bar")
-        ax_p.legend(loc="upper right")
         ax_s.plot(tr.t_s, tr.s, color="C2")
         ax_s.set_ylabel("s")
         ax_st.step(tr.t_s, tr.state + 1, where="post", color="C3")
