@@ -28,14 +28,15 @@ def _pt2_problems(name: str, pt2: Pt2Config, h_s: float) -> list[Problem]:
     return []
 
 
-def _actuator_problems(a: ActuatorConfig, h_s: float) -> list[Problem]:
+def actuator_problems(a: ActuatorConfig, h_s: float) -> list[Problem]:
+    """Return the problems of one actuator section (fields relative to ``actuator``)."""
     out: list[Problem] = []
     apply_foot = a.p_rs_apply_bar - a.dp_rs_apply_bar
     release_foot = a.p_rs_release_bar - a.dp_rs_release_bar
     if a.p_rs_release_bar > a.p_rs_apply_bar:
         out.append(
             (
-                "actuator.p_rs_release_bar",
+                "p_rs_release_bar",
                 f"{a.p_rs_release_bar} bar exceeds p_rs_apply_bar = {a.p_rs_apply_bar} bar "
                 "(piston friction makes the release plateau the lower one)",
             )
@@ -43,7 +44,7 @@ def _actuator_problems(a: ActuatorConfig, h_s: float) -> list[Problem]:
     if a.p_base_bar >= apply_foot:
         out.append(
             (
-                "actuator.p_base_bar",
+                "p_base_bar",
                 f"{a.p_base_bar} bar must lie below the apply plateau's foot "
                 f"p_rs_apply_bar - dp_rs_apply_bar = {apply_foot:g} bar",
             )
@@ -51,32 +52,30 @@ def _actuator_problems(a: ActuatorConfig, h_s: float) -> list[Problem]:
     if a.p_base_bar > release_foot:
         out.append(
             (
-                "actuator.dp_rs_release_bar",
+                "dp_rs_release_bar",
                 f"the release plateau's foot p_rs_release_bar - dp_rs_release_bar = "
                 f"{release_foot:g} bar lies below the base pressure {a.p_base_bar} bar",
             )
         )
     if a.p_rs_apply_bar > a.p_max_bar:
-        out.append(
-            ("actuator.p_rs_apply_bar", f"{a.p_rs_apply_bar} bar exceeds p_max_bar = {a.p_max_bar}")
-        )
+        out.append(("p_rs_apply_bar", f"{a.p_rs_apply_bar} bar exceeds p_max_bar = {a.p_max_bar}"))
     if max(a.valve.pressure_bar) > a.p_max_bar:
         out.append(
             (
-                "actuator.valve.pressure_bar",
+                "valve.pressure_bar",
                 f"{max(a.valve.pressure_bar)} bar exceeds p_max_bar = {a.p_max_bar} bar",
             )
         )
     if max(a.valve.pressure_bar) < a.p_rs_apply_bar:
         out.append(
             (
-                "actuator.valve.pressure_bar",
+                "valve.pressure_bar",
                 f"the valve never reaches p_rs_apply_bar = {a.p_rs_apply_bar} bar, "
                 "so the actuator could never apply (S3 unreachable)",
             )
         )
-    out += _pt2_problems("actuator.pre_gap_pt2", a.pre_gap_pt2, h_s)
-    out += _pt2_problems("actuator.post_gap_pt2", a.post_gap_pt2, h_s)
+    out += _pt2_problems("pre_gap_pt2", a.pre_gap_pt2, h_s)
+    out += _pt2_problems("post_gap_pt2", a.post_gap_pt2, h_s)
     return out
 
 
@@ -136,4 +135,5 @@ def _friction_problems(cfg: BenchConfig) -> list[Problem]:
 
 def physics_errors(cfg: BenchConfig) -> list[Problem]:
     """Return every physically impossible or numerically unsound setting of ``cfg``."""
-    return _actuator_problems(cfg.actuator, cfg.solver.step_s) + _friction_problems(cfg)
+    acts = [(f"actuator.{f}", r) for f, r in actuator_problems(cfg.actuator, cfg.solver.step_s)]
+    return acts + _friction_problems(cfg)

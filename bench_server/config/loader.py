@@ -34,7 +34,8 @@ def _set(data: dict[str, Any], dotted: str, value: object) -> None:
     node[leaf] = value
 
 
-def _read(path: Path) -> dict[str, Any]:
+def read_toml(path: Path) -> dict[str, Any]:
+    """Read a TOML file; raise :class:`ConfigError` naming it when that fails."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as err:
@@ -56,6 +57,13 @@ def _describe(err: Mapping[str, Any]) -> str:
     return msg
 
 
+def validation_error(err: ValidationError) -> tuple[str, str]:
+    """Return ``(dotted field, reason)`` of the first error of a pydantic ``err``."""
+    first = err.errors()[0]
+    field = ".".join(str(p) for p in first["loc"])
+    return field or "<top level>", _describe(first)
+
+
 def load_config(
     path: str | Path | None = None,
     overrides: Mapping[str, tuple[object, str]] | None = None,
@@ -68,7 +76,7 @@ def load_config(
     :return: the validated, frozen configuration.
     """
     source = DEFAULTS if path is None else str(path)
-    data: dict[str, Any] = {} if path is None else _read(Path(path))
+    data: dict[str, Any] = {} if path is None else read_toml(Path(path))
     overrides = dict(overrides or {})
     for dotted, (value, _option) in overrides.items():
         _set(data, dotted, value)
@@ -81,9 +89,8 @@ def load_config(
     try:
         cfg = BenchConfig.model_validate(data)
     except ValidationError as err:
-        first = err.errors()[0]
-        field = ".".join(str(p) for p in first["loc"])
-        raise ConfigError(_source_of(field), field or "<top level>", _describe(first)) from err
+        field, reason = validation_error(err)
+        raise ConfigError(_source_of(field), field, reason) from err
     problems = physics_errors(cfg)
     if problems:
         field, reason = problems[0]

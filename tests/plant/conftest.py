@@ -1,0 +1,16 @@
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import pytest
+
+from bench_server.config import load_config
+from bench_server.config.plant import load_bench_params
+
+if TYPE_CHECKING:
+    from bench_server.plant.bench import BenchParams
+
+
+@pytest.fixture(scope="session")
+def bench_params() -> BenchParams:
+    return load_bench_params(load_config())
