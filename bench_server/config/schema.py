@@ -131,8 +131,57 @@ class FrictionBenchmarkConfig(_Model):
     )
 
 
+class PlantConfig(_Model):
+    """The bench plant: which transmission, and the cycle it is stepped with."""
+
+    transmission_file: str | None = Field(
+        None,
+        description="transmission description (TOML), relative to this file; "
+        "default: the built-in 9G-TRONIC (configs/at_9speed.toml)",
+    )
+    cycle_s: float = Field(
+        1e-3, gt=0.0, le=0.1, description="plant cycle (s), a whole number of solver steps"
+    )
+
+
+class InputDynoConfig(_Model):
+    """Input machine in torque control."""
+
+    inertia_kg_m2: float = Field(0.15, gt=0.0, description="rotor inertia (kg*m^2)")
+    torque_max_nm: float = Field(400.0, gt=0.0, description="torque limit (N*m)")
+    speed_max_rad_s: float = Field(700.0, gt=0.0, description="speed limit (rad/s)")
+    speed_limiter_nm_s_rad: float = Field(
+        20.0, gt=0.0, description="gain of the speed limiter (N*m*s/rad)"
+    )
+    torque_time_constant_s: float = Field(
+        2e-3, gt=0.0, description="first-order torque response (s)"
+    )
+
+
+class OutputDynoConfig(_Model):
+    """Output machine in speed control."""
+
+    inertia_kg_m2: float = Field(1.0, gt=0.0, description="rotor inertia (kg*m^2)")
+    torque_max_nm: float = Field(3000.0, gt=0.0, description="torque limit (N*m)")
+    kp_nm_s_rad: float = Field(60.0, gt=0.0, description="speed PI gain (N*m*s/rad)")
+    ti_s: float = Field(0.1, gt=0.0, description="speed PI integral time (s)")
+    torque_time_constant_s: float = Field(
+        2e-3, gt=0.0, description="first-order torque response (s)"
+    )
+
+
+class DynosConfig(_Model):
+    """The two dynamometers."""
+
+    input: InputDynoConfig = Field(InputDynoConfig(), description="input machine")
+    output: OutputDynoConfig = Field(OutputDynoConfig(), description="output machine")
+
+
 class BenchConfig(_Model):
     """Whole configuration file (``configs/bench.toml``)."""
+
+    plant: PlantConfig = Field(PlantConfig(), description="bench plant")
+    dynos: DynosConfig = Field(DynosConfig(), description="dynamometers")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

@@ -200,10 +200,16 @@ class ClutchActuator:
             return Transition.T41
         return None
 
-    def step(self, valve_command_ma: float, dt_s: float) -> float:
-        """Advance one fixed step with the given valve command; return the pressure in bar."""
+    def step(self, valve_command_ma: float, dt_s: float, supply: bool = True) -> float:
+        """Advance one fixed step with the given valve command; return the pressure in bar.
+
+        :param valve_command_ma: valve command, mapped to p_set by the valve table.
+        :param dt_s: step size.
+        :param supply: oil supply available; without it p_set and every state's target
+            pressure are zero, so the actuator releases and the pressure decays to zero.
+        """
         p = self._p
-        p_set = p.valve(valve_command_ma)
+        p_set = p.valve(valve_command_ma) if supply else 0.0
         self.p_set_bar = p_set
         tr = self._transition(p_set)
         self.last_transition = tr
@@ -214,7 +220,7 @@ class ClutchActuator:
             self.s = min(1.0, self.s + dt_s / p.t_gap_s)
         elif st is _S4:
             self.s = max(0.0, self.s - dt_s / p.t_gap_s)
-        target = self.moore_output()
+        target = self.moore_output() if supply else 0.0
         y_pre = self._pre.step(target, dt_s)
         y_post = self._post.step(target, dt_s)
         s = self.s

@@ -1,0 +1,128 @@
+"""Shift element: hydraulic actuator -> normal force -> kpki friction between two shafts.
+
+Normal force on the disc pack (paper 2.1/2.2)::
+
+    F_N = F_drag + A * max(0, p - p_rs^a) * 1e5     once the gap is covered
+    F_N = F_drag                                     while the plunger is in the gap
+
+The return spring holds the plunger back with the force ``A p_rs^a`` that defines the apply
+plateau, so only the pressure beyond it presses the discs; "gap covered" means ``s >= 1`` or
+the actuator in S3/S4 (in S4 the plunger still presses until the pressure falls below the
+plateau).  ``F_drag`` is the small normal force of an open element (paper 2.2, last
+paragraph), sized so that the drag torque of the slipping open element is
+``drag_torque_nm``.  The capacity is eq. 6 with the element's geometry and ``mu(|w_rel|)``.
+
+Without oil supply (pump inactive) the actuator gets no pressure: its target is zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from bench_server.plant.friction import KpkiFriction
+from bench_server.plant.hydraulics import ActuatorState, ClutchActuator
+
+if TYPE_CHECKING:
+    from bench_server.plant.lookup import LookupTable
+    from bench_server.plant.params import ActuatorParams, FrictionCharacteristic, KpkiParams
+
+BAR_PA = 1e5
+
+
+@dataclass(frozen=True, slots=True)
+class ShiftElementParams:
+    """One clutch or brake.
+
+    :param name: element name (e.g. ``K81``).
+    :param actuator: its hydraulic actuator.
+    :param piston_area_m2: piston area A.
+    :param n_surfaces: friction surfaces N.
+    :param r_inner_m: inner lining radius r_i.
+    :param r_outer_m: outer lining radius r_a.
+    :param mu_static: coefficient at zero slip (stick level).
+    :param mu_slip: slip coefficient over ``|w_rel|`` (rad/s).
+    :param drag_torque_nm: drag torque of the open, slipping element.
+    :param kpki: friction-loop gains, chosen for the inertia the element sees.
+    """
+
+    name: str
+    actuator: ActuatorParams
+    piston_area_m2: float
+    n_surfaces: int
+    r_inner_m: float
+    r_outer_m: float
+    mu_static: float
+    mu_slip: LookupTable
+    drag_torque_nm: float
+    kpki: KpkiParams
+
+    @property
+    def geometry_m(self) -> float:
+        """``N (r_i + r_a) / 2`` of eq. 6."""
+        return self.n_surfaces * (self.r_inner_m + self.r_outer_m) / 2.0
+
+    @property
+    def f_drag_n(self) -> float:
+        """Normal force of the open element that gives its drag torque when slipping."""
+        return self.drag_torque_nm / (self.geometry_m * self.mu_slip(0.0))
+
+    def characteristic(self) -> FrictionCharacteristic:
+        """Return the friction characteristic of this element."""
+        from bench_server.plant.params import FrictionCharacteristic
+
+        return FrictionCharacteristic(self.mu_static, self.mu_slip, geometry=self.geometry_m)
+
+    def capacity_nm(self, pressure_bar: float) -> float:
+        """Return the static torque capacity at a pressure, gap covered."""
+        a = self.actuator
+        f_n = (
+            self.f_drag_n + self.piston_area_m2 * max(0.0, pressure_bar - a.p_rs_apply_bar) * BAR_PA
+        )
+        return self.geometry_m * self.mu_static * f_n
+
+
+class ShiftElement:
+    """Reference (readable) implementation of one shift element."""
+
+    __slots__ = ("actuator", "f_normal_n", "friction", "params", "torque_nm")
+
+    def __init__(self, params: ShiftElementParams) -> None:
+        """Build the element open and at rest."""
+        self.params = params
+        self.actuator = ClutchActuator(params.actuator)
+        self.friction = KpkiFriction(params.kpki, params.characteristic())
+        self.f_normal_n = params.f_drag_n
+        self.torque_nm = 0.0
+
+    def reset(self) -> None:
+        """Open the element and empty its friction integrator."""
+        self.actuator.reset()
+        self.friction.reset()
+        self.f_normal_n = self.params.f_drag_n
+        self.torque_nm = 0.0
+
+    def normal_force_n(self) -> float:
+        """Return the normal force from the actuator's pressure and gap state."""
+        act = self.actuator
+        p = self.params
+        covered = act.s >= 1.0 or act.state is ActuatorState.S3 or act.state is ActuatorState.S4
+        excess = act.pressure_bar - p.actuator.p_rs_apply_bar
+        if covered and excess > 0.0:
+            return p.f_drag_n + p.piston_area_m2 * excess * BAR_PA
+        return p.f_drag_n
+
+    def step(self, valve_command_ma: float, supply: bool, w_rel: float, dt_s: float) -> float:
+        """Return this substep's friction torque and advance actuator and friction.
+
+        :param valve_command_ma: valve command (ignored without supply).
+        :param supply: oil supply available (a pump is active).
+        :param w_rel: relative speed of the element's shafts at the start of the step.
+        :param dt_s: substep.
+        """
+        f_n = self.normal_force_n()
+        self.f_normal_n = f_n
+        t = self.friction.step(w_rel, f_n, dt_s)
+        self.torque_nm = t
+        self.actuator.step(valve_command_ma, dt_s, supply)
+        return t
