@@ -6,7 +6,10 @@ Sub-commands::
     bench-server experiment friction        [--config FILE] [--json] [--out DIR] [set-up options]
     bench-server experiment friction-steps  [--config FILE] [--json] [--out DIR]
     bench-server experiment actuator        [--config FILE] [--json] [--out DIR] [--p-set BAR]
+    bench-server experiment ratios          [--config FILE] [--json] [--out DIR]
+    bench-server experiment overlap-shift   [--config FILE] [--json] [--out DIR] [--tau MS,...]
     bench-server bench components           [--json] [--steps N] [--repeat N]
+    bench-server bench plant                [--config FILE] [--json] [--seconds S] [--batch N]
 
 Exit codes: 0 success, 2 bad configuration or usage (one line on stderr, no traceback).
 """
@@ -141,6 +144,65 @@ def _cmd_actuator(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plant_params(args: argparse.Namespace) -> Any:
+    from bench_server.config.plant import load_bench_params
+
+    return load_bench_params(load_config(args.config), args.config)
+
+
+def _cmd_ratios(args: argparse.Namespace) -> int:
+    from bench_server.experiments import figures, ratios
+
+    params = _plant_params(args)
+    result, traces = ratios.run(params)
+    design = {g: v["design"] for g, v in result["gears"].items()}
+    _with_figures(
+        args, result, lambda out: figures.ratios_figure(traces, design, params.cycle_s, out)
+    )
+    _emit(result, args.json)
+    return 0
+
+
+def _taus(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) / 1e3 for v in text.split(",") if v.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"--tau takes ms values like 150,200: {err}") from err
+    if not values or any(not math.isfinite(v) or v < 0.0 for v in values):
+        raise argparse.ArgumentTypeError("--tau takes non-negative ms values like 150,200")
+    return values
+
+
+def _cmd_overlap(args: argparse.Namespace) -> int:
+    from bench_server.experiments import figures, overlap_shift
+
+    params = _plant_params(args)
+    setup = overlap_shift.ShiftSetup(
+        from_gear=args.from_gear,
+        to_gear=args.to_gear,
+        taus_s=args.tau,
+        output_speed_rad_s=args.speed,
+        input_torque_nm=args.torque,
+    )
+    try:
+        overlap_shift.swap(params, setup.from_gear, setup.to_gear)
+    except ValueError as err:
+        raise ConfigError("command line", "--from-gear/--to-gear", str(err)) from err
+    result, traces = overlap_shift.run(params, setup)
+    _with_figures(args, result, lambda out: figures.overlap_shift_figure(traces, out))
+    _emit(result, args.json)
+    return 0
+
+
+def _cmd_bench_plant(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import plant
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.batch < 1:
+        raise ConfigError("command line", "--seconds/--batch", "must be positive")
+    _emit(plant.run(_plant_params(args), args.seconds, args.batch), args.json)
+    return 0
+
+
 def _cmd_bench_components(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import components
 
@@ -187,6 +249,24 @@ def build_parser() -> argparse.ArgumentParser:
     ac.add_argument("--p-set", type=float, default=8.0, metavar="BAR", help="target pressure")
     ac.set_defaults(func=_cmd_actuator)
 
+    ra = exp_sub.add_parser("ratios", help="Table 2: static and dynamic ratio per gear")
+    _common(ra)
+    ra.set_defaults(func=_cmd_ratios)
+    ov = exp_sub.add_parser("overlap-shift", help="overlapping upshift, sleep-time study (Sec. 3)")
+    _common(ov)
+    ov.add_argument(
+        "--tau",
+        type=_taus,
+        default=(0.15, 0.2, 0.25, 0.3, 0.35, 0.4),
+        metavar="MS,MS,...",
+        help="sleep times in ms (default 150,...,400)",
+    )
+    ov.add_argument("--from-gear", default="3", help="gear before the shift (default 3)")
+    ov.add_argument("--to-gear", default="4", help="gear after the shift (default 4)")
+    ov.add_argument("--speed", type=float, default=100.0, help="output speed (rad/s)")
+    ov.add_argument("--torque", type=float, default=30.0, help="input torque (N*m)")
+    ov.set_defaults(func=_cmd_overlap)
+
     bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     comp = bench_sub.add_parser("components", help="ns per step of one actuator / friction")
@@ -194,6 +274,11 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--steps", type=int, default=100_000, help="steps per run")
     comp.add_argument("--repeat", type=int, default=7, help="runs (median reported)")
     comp.set_defaults(func=_cmd_bench_components)
+    pl = bench_sub.add_parser("plant", help="real-time factor of the full bench plant")
+    _common(pl, config=True, out=False)
+    pl.add_argument("--seconds", type=float, default=10.0, help="simulated time (s)")
+    pl.add_argument("--batch", type=int, default=8, help="benches in the batch run")
+    pl.set_defaults(func=_cmd_bench_plant)
     return parser
 
 

@@ -10,10 +10,12 @@ if TYPE_CHECKING:
     from pathlib import Path
 
     from matplotlib.figure import Figure
+    from numpy.typing import NDArray
 
     from bench_server.experiments.actuator import ActuatorTrace
     from bench_server.experiments.friction import Trace
     from bench_server.experiments.friction_steps import StepTrace
+    from bench_server.experiments.overlap_shift import ShiftTrace
 
 
 def _figure(rows: int, cols: int, size: tuple[float, float]) -> Figure:
@@ -93,3 +95,44 @@ def actuator_figure(traces: dict[str, ActuatorTrace], out: Path) -> list[Path]:
         ax_st.set_yticks([1, 2, 3, 4], ["S1", "S2", "S3", "S4"])
         ax_st.set_xlabel("t / s")
     return [_save(fig, out, "actuator.png")]
+
+
+def overlap_shift_figure(traces: dict[float, ShiftTrace], out: Path) -> list[Path]:
+    """Pressures (paper Fig. 14) and w_in, T_in, T_out (Fig. 15), one curve per tau."""
+    fig = _figure(2, 2, (12.0, 8.0))
+    ax_p, ax_w, ax_ti, ax_to = fig.axes
+    for tau, tr in traces.items():
+        label = f"tau = {tau * 1e3:.0f} ms"
+        (line,) = ax_p.plot(tr.t_s, tr.p_c2_bar, label=f"C2, {label}")
+        ax_p.plot(tr.t_s, tr.p_c1_bar, "--", color=line.get_color())
+        ax_w.plot(tr.t_s, tr.w_in_rad_s, label=label)
+        ax_ti.plot(tr.t_s, tr.t_in_nm, label=label)
+        ax_to.plot(tr.t_s, tr.t_out_nm, label=label)
+    ax_p.set_title("pressures: C2 (solid), C1 (dashed)")
+    ax_p.set_ylabel("p / bar")
+    ax_w.set_title("input speed")
+    ax_w.set_ylabel("w_in / (rad/s)")
+    ax_ti.set_title("input torque T_in")
+    ax_ti.set_ylabel("T / (N m)")
+    ax_to.set_title("output torque T_out")
+    ax_to.set_ylabel("T / (N m)")
+    for ax in fig.axes:
+        ax.set_xlabel("t after C2 command / s")
+        ax.set_xlim(0.0, max(tr.t_s[-1] for tr in traces.values()))
+    ax_w.legend(loc="upper right", fontsize=8)
+    return [_save(fig, out, "overlap_shift.png")]
+
+
+def ratios_figure(
+    traces: dict[str, NDArray[np.float64]], design: dict[str, float], cycle_s: float, out: Path
+) -> list[Path]:
+    """Deviation of R_T from the design ratio during the torque reversal, per gear."""
+    fig = _figure(1, 1, (9.0, 5.0))
+    ax = fig.axes[0]
+    for gear, r_t in traces.items():
+        ax.plot(np.arange(len(r_t)) * cycle_s, r_t - design[gear], label=f"gear {gear}")
+    ax.set_title("R_T - design during the input-torque reversal")
+    ax.set_xlabel("t after reversal start / s")
+    ax.set_ylabel("delta R")
+    ax.legend(ncol=5, fontsize=8)
+    return [_save(fig, out, "ratios_dynamic.png")]

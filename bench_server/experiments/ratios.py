@@ -1,0 +1,114 @@
+"""Table 2 of the paper: design, static and dynamic transmission ratio per gear.
+
+Per gear, on the compiled plant (output machine in speed control, input machine in torque
+control, the gear's three elements at ``hold_pressure_bar``):
+
+* ``design``: the ratio computed from the structure;
+* ``static_100`` / ``static_500``: ``R_T = w_in / w_out`` after ``settle_s`` at constant input
+  torque and output speed 100 (500) rad/s; ``static_500`` is ``null`` where the input would
+  exceed ``input_speed_limit_rad_s``;
+* ``dynamic_max_abs_dev``: the largest ``|R_T - design|`` while the input torque reverses
+  from ``+torque_nm`` to ``-torque_nm`` within ``reversal_s`` (the paper's acoustic
+  measurement) and for ``hold_after_s`` afterwards, at 100 rad/s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from bench_server.experiments.actuator import command_for
+from bench_server.plant.kernel import BatchBench
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from bench_server.plant.bench import BenchParams
+
+
+@dataclass(frozen=True, slots=True)
+class RatioSetup:
+    """Set-up of the ratio experiment."""
+
+    torque_nm: float = 100.0
+    hold_pressure_bar: float = 12.0
+    settle_s: float = 2.0
+    reversal_s: float = 0.05
+    hold_after_s: float = 0.3
+    input_speed_limit_rad_s: float = 700.0
+
+
+def _schedule(
+    bench: BatchBench, gear: str, cmd_ma: float, torque: NDArray[np.float64], w_out: float
+) -> NDArray[np.float64]:
+    p = bench.params
+    els = p.train.gears[gear].elements
+    nc = torque.shape[0]
+    cmd = np.zeros((1, nc, bench.ne))
+    for k, name in enumerate(bench.element_names):
+        if name in els:
+            cmd[0, :, k] = cmd_ma
+    ones = np.ones((1, nc), dtype=bool)
+    rec = bench.run(cmd, ones, ones, torque.reshape(1, nc), np.full((1, nc), w_out))
+    assert rec is not None
+    first: NDArray[np.float64] = rec[0]
+    return first
+
+
+def run(
+    params: BenchParams, setup: RatioSetup | None = None
+) -> tuple[dict[str, Any], dict[str, NDArray[np.float64]]]:
+    """Run every gear; return the JSON result and the dynamic traces (R_T over time)."""
+    s = setup or RatioSetup()
+    cycle = params.cycle_s
+    cmd_ma = command_for(params.elements[0].actuator, s.hold_pressure_bar)
+    n_settle = round(s.settle_s / cycle)
+    n_rev = round(s.reversal_s / cycle)
+    n_after = round(s.hold_after_s / cycle)
+    gears: dict[str, Any] = {}
+    traces: dict[str, NDArray[np.float64]] = {}
+    bench = BatchBench(params, 1)
+    for name, gear in params.train.gears.items():
+        design = float(gear.ratio)
+        statics: dict[str, float | None] = {}
+        for w_out in (100.0, 500.0):
+            key = f"static_{int(w_out)}"
+            if abs(design * w_out) > s.input_speed_limit_rad_s:
+                statics[key] = None
+                continue
+            bench.reset(name, w_out, s.hold_pressure_bar)
+            rec = _schedule(bench, name, cmd_ma, np.full(n_settle, s.torque_nm), w_out)
+            statics[key] = float(rec[-1, 0] / rec[-1, 1])
+        bench.reset(name, 100.0, s.hold_pressure_bar)
+        ramp = np.linspace(s.torque_nm, -s.torque_nm, n_rev + 1)[1:]
+        torque = np.concatenate(
+            [np.full(n_settle, s.torque_nm), ramp, np.full(n_after, -s.torque_nm)]
+        )
+        rec = _schedule(bench, name, cmd_ma, torque, 100.0)
+        r_t = rec[n_settle:, 0] / rec[n_settle:, 1]
+        traces[name] = r_t
+        gears[name] = {
+            "elements": list(gear.elements),
+            "design": design,
+            **statics,
+            "dynamic_max_abs_dev": float(np.max(np.abs(r_t - design))),
+            "static_matches_design_4_digits": all(
+                v is None or f"{v:.4g}" == f"{design:.4g}" for v in statics.values()
+            ),
+        }
+    result = {
+        "setup": {
+            "torque_nm": s.torque_nm,
+            "hold_pressure_bar": s.hold_pressure_bar,
+            "settle_s": s.settle_s,
+            "reversal_s": s.reversal_s,
+            "hold_after_s": s.hold_after_s,
+            "cycle_s": cycle,
+            "h_s": params.h_s,
+        },
+        "gears": gears,
+        "max_dynamic_abs_dev": max(g["dynamic_max_abs_dev"] for g in gears.values()),
+    }
+    return result, traces
