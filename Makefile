@@ -19,12 +19,14 @@ $(VENV)/.dev: $(VENV)/.runtime requirements-dev.lock
 	touch $@
 
 # The bench server itself arrives with the runtime issue; until then `run` validates the
-# default configuration and runs the component experiments of the paper into $(OUT)/.
+# default configuration and runs the experiments of the paper into $(OUT)/.
 run: $(VENV)/.runtime
 	$(BIN)/bench-server check-config configs/bench.toml
 	$(BIN)/bench-server experiment friction --config configs/bench.toml --out $(OUT)
 	$(BIN)/bench-server experiment friction-steps --config configs/bench.toml --out $(OUT)
 	$(BIN)/bench-server experiment actuator --config configs/bench.toml --out $(OUT)
+	$(BIN)/bench-server experiment ratios --config configs/bench.toml --out $(OUT)
+	$(BIN)/bench-server experiment overlap-shift --config configs/bench.toml --out $(OUT)
 
 lint: $(VENV)/.dev
 	$(BIN)/ruff check bench_server tests
