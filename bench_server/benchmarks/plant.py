@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench_server.experiments.actuator import command_for
+from bench_server.plant.hydraulics import valve_command_for
 from bench_server.plant.kernel import BatchBench, FastBench
 from bench_server.plant.ports import PlantInputs
 
@@ -31,7 +31,7 @@ ORDER = ("1", "2", "3", "4", "5", "6", "7", "8", "9", "8", "7", "6", "5", "4", "
 def schedule(params: BenchParams, seconds: float, hold_s: float = 0.7) -> NDArray[np.float64]:
     """Valve commands ``(cycles, elements)`` of the shifting scenario."""
     names = params.train.element_names
-    on = command_for(params.elements[0].actuator, 12.0)
+    on = valve_command_for(params.elements[0].actuator, 12.0)
     overlap = 0.35
     nc = round(seconds / params.cycle_s)
     cmd = np.zeros((nc, len(names)))

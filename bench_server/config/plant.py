@@ -29,7 +29,6 @@ from bench_server.plant.gearset import (
     PlanetarySet,
 )
 from bench_server.plant.lookup import LookupTable
-from bench_server.plant.params import KpkiParams
 from bench_server.plant.poles import euler_check
 from bench_server.plant.shift_element import ShiftElementParams
 
@@ -106,7 +105,6 @@ def load_transmission(path: str | Path, h_s: float) -> tuple[TransmissionConfig,
 
 def _element(tc: TransmissionConfig, name: str) -> ShiftElementParams:
     e = tc.shift_elements[name]
-    fr = tc.friction
     return ShiftElementParams(
         name=name,
         actuator=actuator_params(tc.actuator),
@@ -117,7 +115,6 @@ def _element(tc: TransmissionConfig, name: str) -> ShiftElementParams:
         mu_static=e.mu_static,
         mu_slip=LookupTable(tuple(e.mu_slip.speed_rad_s), tuple(e.mu_slip.mu)),
         drag_torque_nm=e.drag_torque_nm,
-        kpki=KpkiParams(0.0, fr.ti_s, fr.ni, fr.v0_plus_rad_s, fr.v0_minus_rad_s),
     )
 
 

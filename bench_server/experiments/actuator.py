@@ -22,7 +22,7 @@ import numpy as np
 
 from bench_server.config.convert import actuator_params
 from bench_server.core.errors import ConfigError
-from bench_server.plant.hydraulics import ActuatorState, ClutchActuator
+from bench_server.plant.hydraulics import ActuatorState, ClutchActuator, valve_command_for
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -49,20 +49,14 @@ class ActuatorTrace:
 
 
 def command_for(params: ActuatorParams, p_set_bar: float) -> float:
-    """Return the smallest valve command whose target pressure is ``p_set_bar``.
+    """Return the valve command for ``p_set_bar``.
 
     :raises ConfigError: if the valve table cannot produce that pressure.
     """
-    xs, ys = params.valve.x, params.valve.y
-    for i in range(1, len(xs)):
-        y0, y1 = ys[i - 1], ys[i]
-        if y0 <= p_set_bar <= y1 and y1 > y0:
-            return xs[i - 1] + (xs[i] - xs[i - 1]) * (p_set_bar - y0) / (y1 - y0)
-        if y0 == p_set_bar:
-            return xs[i - 1]
-    raise ConfigError(
-        "option --p-set", "actuator.valve", f"the valve table never gives {p_set_bar} bar"
-    )
+    try:
+        return valve_command_for(params, p_set_bar)
+    except ValueError as err:
+        raise ConfigError("option --p-set", "actuator.valve", str(err)) from err
 
 
 def _simulate(

@@ -31,12 +31,12 @@ Per tau, relative to the C2 command (t = 0, also the start of C2's pressure rise
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench_server.experiments.actuator import command_for
+from bench_server.plant.hydraulics import valve_command_for
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs
 
@@ -63,7 +63,6 @@ class ShiftSetup:
     settle_s: float = 0.3
     after_s: float = 1.0
     sync_slip_rad_s: float = 0.5
-    extra: dict[str, float] = field(default_factory=dict)
 
 
 def swap(params: BenchParams, from_gear: str, to_gear: str) -> tuple[str, str]:
@@ -107,7 +106,7 @@ def shift(params: BenchParams, setup: ShiftSetup, tau_s: float) -> ShiftTrace:
     names = params.train.element_names
     i1, i2 = names.index(c1), names.index(c2)
     act = params.elements[0].actuator
-    hold = command_for(act, setup.hold_pressure_bar)
+    hold = valve_command_for(act, setup.hold_pressure_bar)
     cmd = [hold if n in params.train.gears[setup.from_gear].elements else 0.0 for n in names]
     bench = FastBench(params)
     bench.reset(setup.from_gear, setup.output_speed_rad_s, setup.hold_pressure_bar)
@@ -120,7 +119,7 @@ def shift(params: BenchParams, setup: ShiftSetup, tau_s: float) -> ShiftTrace:
         bench.step(inputs())
     n = round((tau_s + setup.after_s) / cycle)
     rows = np.empty((n, 10))
-    cmd[i2] = command_for(act, setup.shift_pressure_bar)  # II
+    cmd[i2] = valve_command_for(act, setup.shift_pressure_bar)  # II
     released = synced_at = None
     for c in range(n):
         t = c * cycle

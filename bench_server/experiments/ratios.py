@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench_server.experiments.actuator import command_for
+from bench_server.plant.hydraulics import valve_command_for
 from bench_server.plant.kernel import BatchBench
 
 if TYPE_CHECKING:
@@ -63,7 +63,7 @@ def run(
     """Run every gear; return the JSON result and the dynamic traces (R_T over time)."""
     s = setup or RatioSetup()
     cycle = params.cycle_s
-    cmd_ma = command_for(params.elements[0].actuator, s.hold_pressure_bar)
+    cmd_ma = valve_command_for(params.elements[0].actuator, s.hold_pressure_bar)
     n_settle = round(s.settle_s / cycle)
     n_rev = round(s.reversal_s / cycle)
     n_after = round(s.hold_after_s / cycle)

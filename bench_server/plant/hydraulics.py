@@ -231,3 +231,22 @@ class ClutchActuator:
             pressure = p.p_max_bar
         self.pressure_bar = pressure
         return pressure
+
+
+def valve_command_for(params: ActuatorParams, p_set_bar: float) -> float:
+    """Return the smallest valve command whose target pressure is ``p_set_bar``.
+
+    Inverts the valve table on its first rising segment that contains ``p_set_bar``.
+
+    :raises ValueError: if the valve table never gives that pressure.
+    """
+    xs, ys = params.valve.x, params.valve.y
+    for i in range(1, len(xs)):
+        y0, y1 = ys[i - 1], ys[i]
+        if y0 == p_set_bar:
+            return xs[i - 1]
+        if y0 < p_set_bar <= y1:
+            return xs[i - 1] + (xs[i] - xs[i - 1]) * (p_set_bar - y0) / (y1 - y0)
+    if ys[-1] == p_set_bar:
+        return xs[-1]
+    raise ValueError(f"the valve table never gives {p_set_bar} bar")

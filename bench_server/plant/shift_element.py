@@ -1,4 +1,4 @@
-"""Shift element: hydraulic actuator -> normal force -> kpki friction between two shafts.
+"""Shift element: hydraulic actuator -> normal force on the disc pack -> torque capacity.
 
 Normal force on the disc pack (paper 2.1/2.2)::
 
@@ -10,7 +10,8 @@ plateau, so only the pressure beyond it presses the discs; "gap covered" means `
 the actuator in S3/S4 (in S4 the plunger still presses until the pressure falls below the
 plateau).  ``F_drag`` is the small normal force of an open element (paper 2.2, last
 paragraph), sized so that the drag torque of the slipping open element is
-``drag_torque_nm``.  The capacity is eq. 6 with the element's geometry and ``mu(|w_rel|)``.
+``drag_torque_nm``.  The capacity is eq. 6 with the element's geometry and ``mu(|w_rel|)``;
+the friction torque itself comes from the coupled kpki loop (:mod:`bench_server.plant.gains`).
 
 Without oil supply (pump inactive) the actuator gets no pressure: its target is zero.
 """
@@ -20,12 +21,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from bench_server.plant.friction import KpkiFriction
 from bench_server.plant.hydraulics import ActuatorState, ClutchActuator
 
 if TYPE_CHECKING:
     from bench_server.plant.lookup import LookupTable
-    from bench_server.plant.params import ActuatorParams, FrictionCharacteristic, KpkiParams
+    from bench_server.plant.params import ActuatorParams
 
 BAR_PA = 1e5
 
@@ -43,7 +43,9 @@ class ShiftElementParams:
     :param mu_static: coefficient at zero slip (stick level).
     :param mu_slip: slip coefficient over ``|w_rel|`` (rad/s).
     :param drag_torque_nm: drag torque of the open, slipping element.
-    :param kpki: friction-loop gains, chosen for the inertia the element sees.
+
+    The friction loop's gains are not per element: the engaged elements share the coupled
+    loop of :mod:`bench_server.plant.gains`.
     """
 
     name: str
@@ -55,7 +57,6 @@ class ShiftElementParams:
     mu_static: float
     mu_slip: LookupTable
     drag_torque_nm: float
-    kpki: KpkiParams
 
     @property
     def geometry_m(self) -> float:
@@ -67,12 +68,6 @@ class ShiftElementParams:
         """Normal force of the open element that gives its drag torque when slipping."""
         return self.drag_torque_nm / (self.geometry_m * self.mu_slip(0.0))
 
-    def characteristic(self) -> FrictionCharacteristic:
-        """Return the friction characteristic of this element."""
-        from bench_server.plant.params import FrictionCharacteristic
-
-        return FrictionCharacteristic(self.mu_static, self.mu_slip, geometry=self.geometry_m)
-
     def capacity_nm(self, pressure_bar: float) -> float:
         """Return the static torque capacity at a pressure, gap covered."""
         a = self.actuator
@@ -83,22 +78,20 @@ class ShiftElementParams:
 
 
 class ShiftElement:
-    """Reference (readable) implementation of one shift element."""
+    """Actuator and normal force of one element (its friction runs in the coupled loop)."""
 
-    __slots__ = ("actuator", "f_normal_n", "friction", "params", "torque_nm")
+    __slots__ = ("actuator", "f_normal_n", "params", "torque_nm")
 
     def __init__(self, params: ShiftElementParams) -> None:
         """Build the element open and at rest."""
         self.params = params
         self.actuator = ClutchActuator(params.actuator)
-        self.friction = KpkiFriction(params.kpki, params.characteristic())
         self.f_normal_n = params.f_drag_n
         self.torque_nm = 0.0
 
     def reset(self) -> None:
-        """Open the element and empty its friction integrator."""
+        """Open the element."""
         self.actuator.reset()
-        self.friction.reset()
         self.f_normal_n = self.params.f_drag_n
         self.torque_nm = 0.0
 
@@ -111,18 +104,3 @@ class ShiftElement:
         if covered and excess > 0.0:
             return p.f_drag_n + p.piston_area_m2 * excess * BAR_PA
         return p.f_drag_n
-
-    def step(self, valve_command_ma: float, supply: bool, w_rel: float, dt_s: float) -> float:
-        """Return this substep's friction torque and advance actuator and friction.
-
-        :param valve_command_ma: valve command (ignored without supply).
-        :param supply: oil supply available (a pump is active).
-        :param w_rel: relative speed of the element's shafts at the start of the step.
-        :param dt_s: substep.
-        """
-        f_n = self.normal_force_n()
-        self.f_normal_n = f_n
-        t = self.friction.step(w_rel, f_n, dt_s)
-        self.torque_nm = t
-        self.actuator.step(valve_command_ma, dt_s, supply)
-        return t

@@ -155,3 +155,20 @@ def test_wrong_number_of_commands_is_refused(bench_params: BenchParams) -> None:
         FastBench(bench_params).step(PlantInputs((0.0,) * 5))
     with pytest.raises(ValueError, match="valve commands"):
         ReferenceBench(bench_params).step(PlantInputs((0.0,) * 7))
+
+
+def test_capacity_is_eq6_of_the_contact_force(bench_params: BenchParams) -> None:
+    from bench_server.plant.friction import clutch_capacity_nm
+
+    for e in bench_params.elements:
+        f_n = e.f_drag_n + e.piston_area_m2 * (12.0 - e.actuator.p_rs_apply_bar) * 1e5
+        expected = clutch_capacity_nm(e.n_surfaces, e.r_inner_m, e.r_outer_m, e.mu_static, f_n)
+        assert e.capacity_nm(12.0) == pytest.approx(expected, rel=1e-12)
+        # below the apply plateau the plunger does not press the discs: drag only
+        drag = e.geometry_m * e.mu_static * e.f_drag_n
+        assert e.capacity_nm(e.actuator.p_rs_apply_bar) == pytest.approx(drag)
+    # the heavily loaded elements hold their largest share of 100 N*m with margin at 12 bar
+    shares = {"B06": 3.852, "K38": 3.130, "B08": 3.130}
+    for e in bench_params.elements:
+        if e.name in shares:
+            assert e.capacity_nm(12.0) > 2.0 * shares[e.name] * 100.0

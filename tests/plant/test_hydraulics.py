@@ -224,3 +224,15 @@ def test_property_invariants_over_random_commands(
                 assert act.s >= s_before
             if act.state is S4:
                 assert act.s <= s_before
+
+
+def test_valve_command_for_inverts_the_table() -> None:
+    from bench_server.plant.hydraulics import valve_command_for
+
+    valve = LookupTable((0.0, 200.0, 1000.0), (0.0, 1.0, 16.0))
+    params = replace(P, valve=valve)
+    for p_set in (0.0, 0.5, 1.0, 8.5, 16.0):
+        cmd = valve_command_for(params, p_set)
+        assert valve(cmd) == pytest.approx(p_set)
+    with pytest.raises(ValueError, match="never gives"):
+        valve_command_for(params, 17.0)
