@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out
 
-.PHONY: run test lint typecheck pytest clean
+.PHONY: run experiments test lint typecheck pytest clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -18,15 +18,18 @@ $(VENV)/.dev: $(VENV)/.runtime requirements-dev.lock
 	$(BIN)/python -m pip install --quiet --no-deps -r requirements-dev.lock
 	touch $@
 
-# The bench server itself arrives with the runtime issue; until then `run` validates the
-# default configuration and runs the experiments of the paper into $(OUT)/.
+# Start the bench server on the default configuration (Ctrl-C stops it).
 run: $(VENV)/.runtime
-	$(BIN)/bench-server check-config configs/bench.toml
-	$(BIN)/bench-server experiment friction --config configs/bench.toml --out $(OUT)
-	$(BIN)/bench-server experiment friction-steps --config configs/bench.toml --out $(OUT)
-	$(BIN)/bench-server experiment actuator --config configs/bench.toml --out $(OUT)
-	$(BIN)/bench-server experiment ratios --config configs/bench.toml --out $(OUT)
-	$(BIN)/bench-server experiment overlap-shift --config configs/bench.toml --out $(OUT)
+	$(BIN)/bench-server run --config configs/default.toml
+
+# The paper's experiments, figures into $(OUT)/.
+experiments: $(VENV)/.runtime
+	$(BIN)/bench-server check-config configs/default.toml
+	$(BIN)/bench-server experiment friction --config configs/default.toml --out $(OUT)
+	$(BIN)/bench-server experiment friction-steps --config configs/default.toml --out $(OUT)
+	$(BIN)/bench-server experiment actuator --config configs/default.toml --out $(OUT)
+	$(BIN)/bench-server experiment ratios --config configs/default.toml --out $(OUT)
+	$(BIN)/bench-server experiment overlap-shift --config configs/default.toml --out $(OUT)
 
 lint: $(VENV)/.dev
 	$(BIN)/ruff check bench_server tests

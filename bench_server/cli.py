@@ -2,6 +2,8 @@
 
 Sub-commands::
 
+    bench-server run [--config FILE] [--duration S] [--timing-log FILE] [real-time options]
+    bench-server timing-report LOG [--png FILE] [--json]
     bench-server check-config FILE [--print]
     bench-server experiment friction        [--config FILE] [--json] [--out DIR] [set-up options]
     bench-server experiment friction-steps  [--config FILE] [--json] [--out DIR]
@@ -31,6 +33,20 @@ if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
     from bench_server.config.schema import BenchConfig
+
+#: run options: (flag, argparse attribute, dotted config field)
+RUN_OPTIONS: tuple[tuple[str, str, str], ...] = (
+    ("--duration", "duration", "runtime.duration_s"),
+    ("--timing-log", "timing_log", "runtime.timing_log"),
+    ("--fifo", "fifo", "runtime.realtime.fifo_priority"),
+    ("--cpus", "cpus", "runtime.realtime.cpus"),
+    ("--mlock", "mlock", "runtime.realtime.mlock"),
+    ("--timer-slack-ns", "timer_slack_ns", "runtime.realtime.timer_slack_ns"),
+    ("--dma-latency", "dma_latency", "runtime.realtime.cpu_dma_latency"),
+    ("--loop", "loop", "runtime.realtime.event_loop"),
+    ("--telemetry", "telemetry", "telemetry.endpoint"),
+    ("--control", "control", "control.endpoint"),
+)
 
 #: friction set-up options: (flag, dotted config field, help)
 FRICTION_OPTIONS: tuple[tuple[str, str, str], ...] = (
@@ -95,6 +111,16 @@ def _overrides(args: argparse.Namespace) -> dict[str, tuple[object, str]]:
 
 def _config(args: argparse.Namespace) -> BenchConfig:
     return load_config(args.config, _overrides(args))
+
+
+def _cpus(text: str) -> tuple[int, ...]:
+    try:
+        cpus = tuple(int(c) for c in text.split(",") if c.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"CPU list like 1 or 0,1: {err}") from err
+    if not cpus or min(cpus) < 0:
+        raise argparse.ArgumentTypeError("CPU list like 1 or 0,1")
+    return cpus
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -203,6 +229,71 @@ def _cmd_bench_plant(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from bench_server.app import run_server
+    from bench_server.config.plant import load_bench_params
+
+    overrides = {
+        dotted: (getattr(args, attr), flag)
+        for flag, attr, dotted in RUN_OPTIONS
+        if getattr(args, attr) is not None
+    }
+    if args.spin_margin_us is not None:
+        overrides["runtime.realtime.spin_margin_s"] = (
+            args.spin_margin_us * 1e-6,
+            "--spin-margin-us",
+        )
+    cfg = load_config(args.config, overrides)
+    params = load_bench_params(cfg, args.config)
+    log = cfg.runtime.timing_log
+    duration = cfg.runtime.duration_s
+
+    def report(options: dict[str, Any]) -> None:
+        print(
+            f"bench-server: plant {len(params.elements)} shift elements, cycle "
+            f"{params.cycle_s * 1e3:g} ms = {params.substeps} x {params.h_s * 1e3:g} ms; "
+            f"log {log or 'none'}; Ctrl-C or SIGTERM stops. In effect?",
+            file=sys.stderr,
+        )
+        for name, rep in options.items():
+            state = "yes" if rep.get("effective") else "no "
+            print(f"bench-server:   {name:<16} {state} {rep.get('detail', '')}", file=sys.stderr)
+
+    result = run_server(cfg, params, log, duration, report)
+    s = result.summary
+    lat = s["latency"]
+
+    def fmt(v: float | None) -> str:
+        return "-" if v is None else f"{v:.0f}"
+
+    line = (
+        f"bench-server: stopped after {s['cycles']} cycles ({s['duration_s']:.1f} s): "
+        f"latency p50 {fmt(lat['p50_us'])} us, p99 {fmt(lat['p99_us'])} us, "
+        f"max {fmt(lat['max_us'])} us; overruns {s['overruns']}, skipped {s['skipped']}; "
+        f"telemetry drops {s['telemetry_drops']}; log {log or 'none'}"
+    )
+    print(line)
+    if result.error:
+        print(f"bench-server: error: {result.error}", file=sys.stderr)
+    return result.exit_code
+
+
+def _cmd_timing_report(args: argparse.Namespace) -> int:
+    from bench_server.runtime.timing_log import read_log, summary
+
+    try:
+        header, recs = read_log(args.log)
+    except (OSError, ValueError) as err:
+        raise ConfigError(str(args.log), "", str(err)) from err
+    result = summary(header, recs)
+    if args.png:
+        from bench_server.experiments.figures import timing_figure
+
+        result["figures"] = [str(p) for p in timing_figure(header, recs, Path(args.png))]
+    _emit(result, args.json)
+    return 0
+
+
 def _cmd_bench_components(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import components
 
@@ -233,6 +324,27 @@ def build_parser() -> argparse.ArgumentParser:
     chk.add_argument("file", metavar="FILE")
     chk.add_argument("--print", action="store_true", help="print the resolved configuration")
     chk.set_defaults(func=_cmd_check)
+
+    run = sub.add_parser("run", help="run the bench server (fixed cycle, telemetry, control)")
+    run.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
+    run.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    run.add_argument("--timing-log", metavar="FILE", help="per-cycle timing log")
+    run.add_argument("--fifo", type=int, metavar="PRIO", help="SCHED_FIFO priority (1-99)")
+    run.add_argument("--cpus", type=_cpus, metavar="LIST", help="pin to CPUs, e.g. 1 or 0,1")
+    run.add_argument("--mlock", action="store_const", const=True, help="mlockall")
+    run.add_argument("--timer-slack-ns", type=int, metavar="NS", help="timer slack, e.g. 1")
+    run.add_argument("--spin-margin-us", type=float, metavar="US", help="spin before deadlines")
+    run.add_argument("--dma-latency", action="store_const", const=True, help="cpu_dma_latency 0")
+    run.add_argument("--loop", choices=["uvloop", "asyncio"], help="event loop")
+    run.add_argument("--telemetry", metavar="ENDPOINT", help="ZeroMQ PUB bind address")
+    run.add_argument("--control", metavar="ENDPOINT", help="ZeroMQ REP bind address")
+    run.set_defaults(func=_cmd_run)
+
+    tr = sub.add_parser("timing-report", help="statistics and figures of a timing log")
+    tr.add_argument("log", metavar="LOG")
+    tr.add_argument("--png", metavar="FILE", help="write histogram and time series to FILE")
+    tr.add_argument("--json", action="store_true", help="print one JSON object")
+    tr.set_defaults(func=_cmd_timing_report)
 
     exp = sub.add_parser("experiment", help="reproduce a component experiment of the paper")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)

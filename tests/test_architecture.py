@@ -47,3 +47,26 @@ def test_domain_packages_import_no_io(path: Path) -> None:
     assert not {m.split(".")[0] for m in modules} & FORBIDDEN
     # the domain never imports config (config builds the domain's records)
     assert not [m for m in modules if m.startswith("bench_server.config")]
+
+
+def _imports(path: Path) -> set[str]:
+    modules: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            modules |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            modules.add(node.module)
+    return modules
+
+
+@pytest.mark.parametrize(
+    ("package", "forbidden"),
+    [
+        ("runtime", ("bench_server.plant", "bench_server.io", "bench_server.plc", "bench_server.ecu", "bench_server.config")),
+        ("io", ("bench_server.plant", "bench_server.plc", "bench_server.ecu", "bench_server.runtime", "bench_server.config")),
+    ],
+)  # fmt: skip
+def test_import_direction(package: str, forbidden: tuple[str, ...]) -> None:
+    for path in sorted((PKG / package).rglob("*.py")):
+        bad = [m for m in _imports(path) if m.startswith(forbidden)]
+        assert bad == [], f"{path.relative_to(PKG)} imports {bad}"

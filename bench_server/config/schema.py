@@ -14,6 +14,8 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
+from bench_server.config.server import ControlConfig, RuntimeConfig, StartConfig, TelemetryConfig
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
@@ -178,10 +180,14 @@ class DynosConfig(_Model):
 
 
 class BenchConfig(_Model):
-    """Whole configuration file (``configs/bench.toml``)."""
+    """Whole configuration file (``configs/default.toml``)."""
 
     plant: PlantConfig = Field(PlantConfig(), description="bench plant")
     dynos: DynosConfig = Field(DynosConfig(), description="dynamometers")
+    runtime: RuntimeConfig = Field(RuntimeConfig(), description="fixed-cycle runtime")
+    telemetry: TelemetryConfig = Field(TelemetryConfig(), description="ZeroMQ telemetry")
+    control: ControlConfig = Field(ControlConfig(), description="ZeroMQ control")
+    start: StartConfig = Field(StartConfig(), description="plant inputs at start-up")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

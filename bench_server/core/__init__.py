@@ -1,5 +1,5 @@
 """Core types shared by every layer (standard library only)."""
 
-from bench_server.core.errors import BenchError, ConfigError
+from bench_server.core.errors import BenchError, ConfigError, PlantDivergedError
 
-__all__ = ["BenchError", "ConfigError"]
+__all__ = ["BenchError", "ConfigError", "PlantDivergedError"]

@@ -10,6 +10,8 @@ Scenarios:
   physically impossible.  It carries the source (file or option), the dotted field path and
   the reason, and renders as one line ``source: field: reason``.  The CLI prints that line and
   exits with code 2.
+* :class:`PlantDivergedError` -- the plant's state became non-finite; the server stops, the
+  timing log is flushed, the exit code is 1.
 """
 
 from __future__ import annotations
@@ -39,3 +41,7 @@ class ConfigError(BenchError):
         if self.field:
             return f"{self.source}: {self.field}: {self.reason}"
         return f"{self.source}: {self.reason}"
+
+
+class PlantDivergedError(BenchError):
+    """The plant's state is no longer finite (a numerical blow-up)."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -16,6 +16,7 @@ if TYPE_CHECKING:
     from bench_server.experiments.friction import Trace
     from bench_server.experiments.friction_steps import StepTrace
     from bench_server.experiments.overlap_shift import ShiftTrace
+    from bench_server.runtime.timing_log import LogHeader
 
 
 def _figure(rows: int, cols: int, size: tuple[float, float]) -> Figure:
@@ -136,3 +137,33 @@ def ratios_figure(
     ax.set_ylabel("delta R")
     ax.legend(ncol=5, fontsize=8)
     return [_save(fig, out, "ratios_dynamic.png")]
+
+
+def timing_figure(header: LogHeader, recs: NDArray[Any], out: Path) -> list[Path]:
+    """Histograms (log counts) and time series of latency, jitter and execution time."""
+    fig = _figure(2, 3, (15.0, 7.0))
+    axes = fig.axes
+    t = recs["deadline_ns"] / 1e9
+    series = (
+        ("wake latency", recs["latency_ns"] / 1e3),
+        ("period jitter", recs["jitter_ns"] / 1e3),
+        ("execution time", recs["exec_ns"] / 1e3),
+    )
+    for col, (name, v) in enumerate(series):
+        ax_h, ax_t = axes[col], axes[3 + col]
+        if v.size:
+            ax_h.hist(v, bins=200, log=True)
+        ax_h.set_title(f"{name}: histogram")
+        ax_h.set_xlabel("us")
+        ax_t.plot(t, v, ",", alpha=0.6)
+        ax_t.set_title(f"{name} over time")
+        ax_t.set_xlabel("t / s")
+        ax_t.set_ylabel("us")
+    overruns = t[recs["overrun"] != 0]
+    if overruns.size:
+        axes[5].plot(overruns, np.zeros_like(overruns), "r|", label="overrun")
+        axes[5].legend(loc="upper right")
+    fig.suptitle(f"{recs.size} cycles at {header.period_ns / 1e3:g} us")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    return [out]

@@ -170,7 +170,7 @@ def test_bad_option_exits_2(tmp_path: Path) -> None:
 
 def test_check_config_ok() -> None:
     root = Path(__file__).resolve().parents[2]
-    proc = run_cli("check-config", str(root / "configs" / "bench.toml"))
+    proc = run_cli("check-config", str(root / "configs" / "default.toml"))
     assert proc.returncode == 0
     assert proc.stdout.strip().endswith(": ok")
 

@@ -12,7 +12,7 @@ from bench_server.config.schema import BenchConfig
 from bench_server.core.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_TOML = ROOT / "configs" / "bench.toml"
+DEFAULT_TOML = ROOT / "configs" / "default.toml"
 
 
 def write(tmp_path: Path, text: str) -> Path:

@@ -1,0 +1,413 @@
+"""Composition root: builds the bench server from configuration and runs it.
+
+The only module that imports every layer.  Per cycle, in this fixed order (STYLE.md 2.3):
+drain the control inbox -> (PLC scan, ECU step: later issues) -> plant step -> publish
+telemetry.  Endpoints never touch component state: control requests are queued and applied
+by the cycle, which is the single writer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
+
+import zmq
+
+from bench_server.core.errors import ConfigError, PlantDivergedError
+from bench_server.io.control import (
+    ControlServer,
+    InjectFault,
+    Pause,
+    Request,
+    Reset,
+    Resume,
+    SetParam,
+    Status,
+    Stop,
+)
+from bench_server.io.telemetry import Publisher
+from bench_server.plant.hydraulics import valve_command_for
+from bench_server.plant.kernel import FastBench
+from bench_server.plant.ports import PlantInputs, PlantOutputs
+from bench_server.runtime import realtime
+from bench_server.runtime.clock import MonotonicClock
+from bench_server.runtime.cycle import CycleRunner, drive
+from bench_server.runtime.schedule import Schedule
+from bench_server.runtime.timerfd import open_timer
+from bench_server.runtime.timing_log import TimingLog, summary
+
+if TYPE_CHECKING:
+    from bench_server.config.schema import BenchConfig
+    from bench_server.plant.bench import BenchParams
+
+
+@dataclass
+class BenchServer:
+    """The cycle's work and the control handler around one plant."""
+
+    cfg: BenchConfig
+    params: BenchParams
+    plant: Any
+    publisher: Publisher | None = None
+    inputs: PlantInputs = field(init=False)
+    paused: bool = False
+    last: PlantOutputs | None = None
+    runner: CycleRunner | None = None
+    t_start_ns: int = 0
+    _inbox: deque[tuple[Request, asyncio.Future[dict[str, Any]]]] = field(default_factory=deque)
+    _timing: list[tuple[int, int, int, int, int, int]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        """Set the start inputs from ``[start]``."""
+        st = self.cfg.start
+        self.inputs = PlantInputs(
+            self._gear_commands(st.gear),
+            st.pump_on,
+            st.drives_enabled,
+            st.input_torque_nm,
+            st.output_speed_rad_s,
+        )
+        self.plant.reset(st.gear, st.output_speed_rad_s, st.hold_pressure_bar)
+
+    # -- control -----------------------------------------------------------------------
+    def _gear_commands(self, gear: str | None) -> tuple[float, ...]:
+        names = self.params.train.element_names
+        if gear is None:
+            return (0.0,) * len(names)
+        if gear not in self.params.train.gears:
+            raise ValueError(f"unknown gear {gear!r}; gears: {', '.join(self.params.train.gears)}")
+        els = self.params.train.gears[gear].elements
+        on = valve_command_for(self.params.elements[0].actuator, self.cfg.start.hold_pressure_bar)
+        return tuple(on if n in els else 0.0 for n in names)
+
+    async def handle(self, req: Request) -> dict[str, Any]:
+        """Queue a request for the cycle and wait for its result (control endpoint)."""
+        if isinstance(req, Status | Stop):  # the control server stops us after replying
+            return self.status()
+        fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+        self._inbox.append((req, fut))
+        return await fut
+
+    def _apply(self, req: Request) -> dict[str, Any]:
+        if isinstance(req, Pause):
+            self.paused = True
+        elif isinstance(req, Resume):
+            self.paused = False
+        elif isinstance(req, Reset):
+            cmds = self._gear_commands(req.gear)
+            self.plant.reset(req.gear, req.output_speed_rad_s, self.cfg.start.hold_pressure_bar)
+            self.inputs = replace(
+                self.inputs, valve_command_ma=cmds, output_speed_set_rad_s=req.output_speed_rad_s
+            )
+        elif isinstance(req, SetParam):
+            self.inputs = self._set(req.name, req.value)
+        elif isinstance(req, InjectFault):
+            raise ValueError(f"unknown fault {req.fault!r}: no faults are available yet")  # noqa: TRY004
+        return self.status()
+
+    def _set(self, name: str, value: float | bool | str) -> PlantInputs:
+        inp = self.inputs
+        numeric = isinstance(value, int | float) and not isinstance(value, bool)
+        if name == "input_torque_nm" or name == "output_speed_rad_s":
+            if not numeric or not math.isfinite(float(value)):
+                raise ValueError(f"{name} needs a finite number, got {value!r}")
+            if name == "input_torque_nm":
+                return replace(inp, input_torque_set_nm=float(value))
+            return replace(inp, output_speed_set_rad_s=float(value))
+        if name == "pump_on" or name == "drives_enabled":
+            if not isinstance(value, bool):
+                raise ValueError(f"{name} needs true or false, got {value!r}")
+            if name == "pump_on":
+                return replace(inp, pump_on=value)
+            return replace(inp, drives_enabled=value)
+        if name == "gear":
+            if not isinstance(value, str):
+                raise ValueError(f"gear needs a gear name or 'none', got {value!r}")
+            return replace(
+                inp, valve_command_ma=self._gear_commands(None if value == "none" else value)
+            )
+        if name.startswith("valve_command_ma."):
+            el = name.split(".", 1)[1]
+            names = self.params.train.element_names
+            if el not in names:
+                raise ValueError(f"unknown element {el!r}; elements: {', '.join(names)}")
+            if not numeric or not 0.0 <= float(value) <= 1e4:
+                raise ValueError(f"{name} needs a number in [0, 10000] mA, got {value!r}")
+            cmds = list(inp.valve_command_ma)
+            cmds[names.index(el)] = float(value)
+            return replace(inp, valve_command_ma=tuple(cmds))
+        raise ValueError(
+            f"unknown parameter {name!r}; settable: input_torque_nm, output_speed_rad_s, "
+            "pump_on, drives_enabled, gear, valve_command_ma.<element>"
+        )
+
+    def status(self) -> dict[str, Any]:
+        """State of the server for the ``status`` command and the exit summary."""
+        r = self.runner
+        sched = r.schedule if r is not None else None
+        out = self.last
+        return {
+            "state": "paused" if self.paused else "running",
+            "cycle": sched.index if sched else 0,
+            "executed_cycles": r.executed if r else 0,
+            "sim_time_s": out.t_s if out else 0.0,
+            "wall_time_s": (time.monotonic_ns() - self.t_start_ns) / 1e9
+            if self.t_start_ns
+            else 0.0,
+            "overruns": sched.overruns_total if sched else 0,
+            "skipped": sched.skipped_total if sched else 0,
+            "telemetry_sent": self.publisher.sent if self.publisher else 0,
+            "telemetry_drops": self.publisher.drops if self.publisher else 0,
+            "inputs": {
+                "valve_command_ma": dict(
+                    zip(self.params.train.element_names, self.inputs.valve_command_ma, strict=True)
+                ),
+                "pump_on": self.inputs.pump_on,
+                "drives_enabled": self.inputs.drives_enabled,
+                "input_torque_nm": self.inputs.input_torque_set_nm,
+                "output_speed_rad_s": self.inputs.output_speed_set_rad_s,
+            },
+            "w_in_rad_s": out.w_in_rad_s if out else 0.0,
+            "w_out_rad_s": out.w_out_rad_s if out else 0.0,
+        }
+
+    # -- the cycle ----------------------------------------------------------------------
+    def cycle(self, k: int) -> None:
+        """One cycle: inbox -> plant -> telemetry."""
+        while self._inbox:
+            req, fut = self._inbox.popleft()
+            if fut.done():  # the requester gave up
+                continue
+            try:
+                fut.set_result(self._apply(req))
+            except ValueError as err:
+                fut.set_exception(err)
+        if not self.paused:
+            out = self.plant.step(self.inputs)
+            if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
+                raise PlantDivergedError(f"plant state not finite in cycle {k}")
+            self.last = out
+        if self.publisher is not None:
+            self._publish(k)
+
+    def _publish(self, k: int) -> None:
+        tc = self.cfg.telemetry
+        pub = self.publisher
+        assert pub is not None
+        rec = self.runner.last if self.runner is not None else None
+        if rec is not None:
+            self._timing.append(
+                (
+                    rec.index,
+                    rec.latency_ns,
+                    rec.exec_ns,
+                    rec.jitter_ns,
+                    int(rec.overrun),
+                    rec.skipped,
+                )
+            )
+            if len(self._timing) >= tc.timing_batch:
+                t = self._timing
+                pub.publish(
+                    b"timing",
+                    {
+                        "first_index": t[0][0],
+                        "latency_us": [x[1] / 1e3 for x in t],
+                        "exec_us": [x[2] / 1e3 for x in t],
+                        "jitter_us": [x[3] / 1e3 for x in t],
+                        "overrun": [x[4] for x in t],
+                        "skipped": [x[5] for x in t],
+                        "drops": pub.drops,
+                    },
+                )
+                self._timing = []
+        out = self.last
+        if out is not None and k % tc.decimation == 0:
+            names = self.params.train.element_names
+            msg: dict[str, Any] = {"index": k, "t_s": out.t_s, "paused": self.paused}
+            for sig in tc.signals:
+                value = getattr(out, sig)
+                if sig == "shaft_speeds_rad_s":
+                    value = dict(zip(self.params.train.shaft_names, value, strict=True))
+                elif isinstance(value, tuple):
+                    value = dict(zip(names, value, strict=True))
+                msg[sig] = value
+            pub.publish(b"plant", msg)
+
+
+async def _cancel_all(tasks: list[asyncio.Task[None]], grace_s: float) -> None:
+    """Cancel ``tasks`` and wait for them, re-cancelling until ``grace_s`` has passed."""
+    deadline = asyncio.get_running_loop().time() + grace_s
+    pending = {t for t in tasks if not t.done()}
+    while pending:
+        for t in pending:
+            t.cancel()
+        left = deadline - asyncio.get_running_loop().time()
+        if left <= 0:
+            break
+        _, pending = await asyncio.wait(pending, timeout=min(0.1, left))
+    for t in tasks:
+        if t.done() and not t.cancelled() and t.exception() is not None:
+            print(f"bench-server: task {t.get_name()} failed: {t.exception()}", file=sys.stderr)
+
+
+def _bind(field: str, endpoint: str, make: Any) -> Any:
+    try:
+        return make(endpoint)
+    except zmq.ZMQError as err:
+        raise ConfigError("configuration", field, f"cannot bind {endpoint}: {err}") from err
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Outcome of :func:`run_server`."""
+
+    exit_code: int
+    summary: dict[str, Any]
+    options: dict[str, Any]
+    error: str | None = None
+
+
+async def _serve(
+    cfg: BenchConfig,
+    params: BenchParams,
+    plant: Any,
+    timing_log: str | None,
+    duration_s: float,
+    report: Any,
+) -> RunResult:
+    rt_cfg = cfg.runtime.realtime
+    applied = realtime.apply(
+        realtime.RealtimeOptions(
+            fifo_priority=rt_cfg.fifo_priority,
+            cpus=rt_cfg.cpus,
+            mlock=rt_cfg.mlock,
+            timer_slack_ns=rt_cfg.timer_slack_ns,
+            cpu_dma_latency=rt_cfg.cpu_dma_latency,
+            spin_margin_ns=round(rt_cfg.spin_margin_s * 1e9),
+        )
+    )
+    timer, timer_why = open_timer()
+    options: dict[str, Any] = {
+        **applied.as_dict(),
+        "timer": {
+            "effective": timer is not None,
+            "detail": timer_why
+            if timer
+            else f"{timer_why}; falling back to loop.call_later (ms-grained)",
+        },
+    }
+    options["event_loop"] = {
+        "effective": True,
+        "detail": type(asyncio.get_running_loop()).__module__,
+    }
+    clock = MonotonicClock()
+    period = round(params.cycle_s * 1e9)
+    t0 = clock.now_ns() + 2 * period
+    schedule = Schedule(
+        period,
+        t0 - t0 % period,
+        round(cfg.runtime.phase_s * 1e9) % period,
+        cfg.runtime.max_catch_up,
+    )
+    log = TimingLog(
+        timing_log, period, schedule.t0_ns, time.time_ns() + (schedule.t0_ns - clock.now_ns())
+    )
+    publisher = control = None
+    server = BenchServer(cfg, params, plant)
+    closers: list[Any] = []
+    loop = asyncio.get_running_loop()
+    tasks: list[asyncio.Task[None]] = []
+    error: str | None = None
+    runner = CycleRunner(
+        schedule,
+        server.cycle,
+        clock,
+        log,
+        applied.spin_margin_ns,
+        max_cycles=round(duration_s / params.cycle_s) if duration_s > 0 else None,
+    )
+    server.runner = runner
+    try:
+        if cfg.telemetry.enabled:
+            publisher = _bind(
+                "telemetry.endpoint",
+                cfg.telemetry.endpoint,
+                lambda e: Publisher(e, cfg.telemetry.sndhwm),
+            )
+            closers.append(publisher.close)
+            server.publisher = publisher
+            options["telemetry"] = {"effective": True, "detail": publisher.endpoint}
+        if cfg.control.enabled:
+            control = _bind(
+                "control.endpoint",
+                cfg.control.endpoint,
+                lambda e: ControlServer(e, server.handle, cfg.control.reply_timeout_s, runner.stop),
+            )
+            closers.append(control.close)
+            tasks.append(asyncio.create_task(control.serve(), name="control"))
+            options["control"] = {"effective": True, "detail": control.endpoint}
+        report(options)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, runner.stop)
+        server.t_start_ns = clock.now_ns()
+        try:
+            await drive(runner, timer, clock)
+        except Exception as err:  # the plant or the cycle failed: stop, flush, report
+            error = f"cycle {runner.schedule.index}: {type(err).__name__}: {err}"
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        await _cancel_all(tasks, grace_s=2.0)
+        for close in reversed(closers):
+            close()
+        if timer is not None:
+            timer.close()
+        log.close()
+        applied.close()
+    summ = summary(log.header, log.records())
+    summ["telemetry_drops"] = publisher.drops if publisher else 0
+    summ["telemetry_sent"] = publisher.sent if publisher else 0
+    summ["timing_log"] = timing_log
+    summ["log_buffers_added"] = log.extra_buffers
+    if log.error is not None:
+        error = error or f"timing log: {log.error}"
+    return RunResult(1 if error else 0, summ, options, error)
+
+
+def run_server(
+    cfg: BenchConfig,
+    params: BenchParams,
+    timing_log: str | None,
+    duration_s: float,
+    report: Any = None,
+    plant: Any = None,
+) -> RunResult:
+    """Run the server until stopped (signal, control ``stop``, duration) or a failure.
+
+    :param report: called once with the start-up options report (what took effect).
+    :param plant: a plant object; default: the compiled bench plant.
+    """
+    want = cfg.runtime.realtime.event_loop
+    loop_factory = None
+    if want == "uvloop":
+        try:
+            import uvloop
+
+            loop_factory = uvloop.new_event_loop
+        except ImportError:  # pragma: no cover - uvloop is a pinned dependency
+            print("bench-server: uvloop not installed; using the asyncio loop", file=sys.stderr)
+    if plant is None:
+        plant = FastBench(params)
+        # load (or compile) the kernel now, not in the first timed cycle
+        FastBench(params).step(PlantInputs((0.0,) * len(params.elements)))
+    with asyncio.Runner(loop_factory=loop_factory) as runner:
+        return runner.run(
+            _serve(cfg, params, plant, timing_log, duration_s, report or (lambda _o: None))
+        )

@@ -1,0 +1,118 @@
+"""Pydantic models of the server sections: runtime cycle, real-time options, ZeroMQ, start state."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
+
+#: plant signals the telemetry can publish (names of ``PlantOutputs`` fields)
+SIGNALS = (
+    "w_in_rad_s",
+    "w_out_rad_s",
+    "t_in_nm",
+    "t_out_nm",
+    "pressures_bar",
+    "actuator_states",
+    "slip_rad_s",
+    "element_torque_nm",
+    "shaft_speeds_rad_s",
+    "loss_power_w",
+)
+Signal = Literal[
+    "w_in_rad_s",
+    "w_out_rad_s",
+    "t_in_nm",
+    "t_out_nm",
+    "pressures_bar",
+    "actuator_states",
+    "slip_rad_s",
+    "element_torque_nm",
+    "shaft_speeds_rad_s",
+    "loss_power_w",
+]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class RealtimeConfig(_Model):
+    """Real-time options; each reports at start-up whether it took effect."""
+
+    fifo_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = SCHED_OTHER")
+    cpus: Annotated[tuple[int, ...], Strict(False)] = Field(
+        (), description="CPUs to pin the process to; empty = no pinning"
+    )
+    mlock: bool = Field(False, description="mlockall(MCL_CURRENT | MCL_FUTURE)")
+    timer_slack_ns: int = Field(
+        0, ge=0, le=50_000, description="PR_SET_TIMERSLACK in ns; 0 = kernel default"
+    )
+    cpu_dma_latency: bool = Field(False, description="hold /dev/cpu_dma_latency at 0")
+    spin_margin_s: float = Field(
+        0.0, ge=0.0, le=5e-4, description="busy-wait this long before each deadline (FIFO only)"
+    )
+    event_loop: Literal["uvloop", "asyncio"] = Field(
+        "uvloop", description="event loop; uvloop falls back to asyncio if missing (reported)"
+    )
+
+
+class RuntimeConfig(_Model):
+    """The fixed cycle (its period is ``plant.cycle_s``)."""
+
+    phase_s: float = Field(
+        5e-4, ge=0.0, description="offset of the deadline grid in the period (off kernel ticks)"
+    )
+    max_catch_up: int = Field(
+        3, ge=0, le=1000, description="late cycles run back to back before skipping"
+    )
+    duration_s: float = Field(0.0, ge=0.0, description="stop after this long; 0 = until stopped")
+    timing_log: str | None = Field(
+        "timing.bstl", description="per-cycle timing log (binary); null = none"
+    )
+    realtime: RealtimeConfig = Field(RealtimeConfig(), description="real-time options")
+
+
+class TelemetryConfig(_Model):
+    """ZeroMQ PUB of timing and plant signals."""
+
+    enabled: bool = Field(True, description="publish telemetry")
+    endpoint: str = Field("tcp://127.0.0.1:5556", description="PUB bind address (loopback)")
+    decimation: int = Field(
+        10, ge=1, le=100_000, description="publish plant signals every N cycles"
+    )
+    timing_batch: int = Field(10, ge=1, le=10_000, description="timing records per message")
+    signals: Annotated[tuple[Signal, ...], Strict(False)] = Field(
+        ("w_in_rad_s", "w_out_rad_s", "t_in_nm", "t_out_nm", "pressures_bar", "actuator_states"),
+        description="plant signals in each plant message",
+    )
+    sndhwm: int = Field(1000, ge=1, description="send high-water mark (messages)")
+
+
+class ControlConfig(_Model):
+    """ZeroMQ REP control socket."""
+
+    enabled: bool = Field(True, description="accept control requests")
+    endpoint: str = Field("tcp://127.0.0.1:5557", description="REP bind address (loopback)")
+    reply_timeout_s: float = Field(
+        1.0, gt=0.0, description="longest wait for the cycle to apply a request"
+    )
+
+
+class StartConfig(_Model):
+    """Plant inputs at start-up (until the PLC and ECU drive them; set_param changes them)."""
+
+    gear: str | None = Field("3", description="gear engaged at start; null = all open, at rest")
+    hold_pressure_bar: float = Field(
+        12.0, gt=0.0, description="pressure of the engaged elements (bar)"
+    )
+    output_speed_rad_s: float = Field(100.0, description="output machine speed set point")
+    input_torque_nm: float = Field(50.0, description="input machine torque set point")
+    drives_enabled: bool = Field(True, description="dynamometers enabled")
+    pump_on: bool = Field(True, description="oil pump active")
+
+    @model_validator(mode="after")
+    def _speed(self) -> Self:
+        if abs(self.output_speed_rad_s) > 1000.0:
+            raise ValueError("output_speed_rad_s beyond 1000 rad/s")
+        return self

@@ -1,0 +1,1 @@
+"""Soft-real-time runtime: fixed-cycle scheduling, timing log, lifecycle (asyncio lives here)."""

@@ -1,0 +1,133 @@
+"""Real-time options of the process, each reporting whether it took effect.
+
+Options (all off by default): SCHED_FIFO priority, CPU affinity, ``mlockall``, timer slack
+(``prctl(PR_SET_TIMERSLACK)``), ``/dev/cpu_dma_latency`` = 0, and a spin margin before each
+deadline.  Each returns an :class:`OptionReport`; nothing fails silently.  The spin margin is
+only honoured under SCHED_FIFO: under SCHED_OTHER a spinning process loses its wake-up
+preemption and waits out whole scheduler ticks (TIMING.md point 4).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+from dataclasses import dataclass, field
+
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass(frozen=True, slots=True)
+class OptionReport:
+    """Outcome of one option: requested value, whether it took effect, and why."""
+
+    requested: object
+    effective: bool
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class RealtimeOptions:
+    """Requested real-time settings.
+
+    :param fifo_priority: SCHED_FIFO priority 1-99; 0 keeps SCHED_OTHER.
+    :param cpus: CPUs to pin the process to; empty keeps the affinity.
+    :param mlock: lock all pages (``mlockall(MCL_CURRENT | MCL_FUTURE)``).
+    :param timer_slack_ns: timer slack to set; 0 keeps the default (50 us).
+    :param cpu_dma_latency: hold ``/dev/cpu_dma_latency`` at 0 while running.
+    :param spin_margin_ns: wake this early and busy-wait to the deadline (FIFO only).
+    """
+
+    fifo_priority: int = 0
+    cpus: tuple[int, ...] = ()
+    mlock: bool = False
+    timer_slack_ns: int = 0
+    cpu_dma_latency: bool = False
+    spin_margin_ns: int = 0
+
+
+@dataclass
+class AppliedRealtime:
+    """What took effect; keeps resources (the dma-latency fd) open until :meth:`close`."""
+
+    reports: dict[str, OptionReport] = field(default_factory=dict)
+    spin_margin_ns: int = 0
+    fifo: bool = False
+    _dma_fd: int | None = None
+
+    def as_dict(self) -> dict[str, dict[str, object]]:
+        """JSON-able form of the reports."""
+        return {
+            k: {"requested": r.requested, "effective": r.effective, "detail": r.detail}
+            for k, r in self.reports.items()
+        }
+
+    def close(self) -> None:
+        """Release ``/dev/cpu_dma_latency`` (idempotent)."""
+        if self._dma_fd is not None:
+            os.close(self._dma_fd)
+            self._dma_fd = None
+
+
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def apply(opts: RealtimeOptions) -> AppliedRealtime:
+    """Apply ``opts`` to this process; report each option (never raises on permission)."""
+    out = AppliedRealtime()
+    r = out.reports
+    if opts.fifo_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo_priority))
+            out.fifo = True
+            r["sched_fifo"] = OptionReport(opts.fifo_priority, True, "SCHED_FIFO set")
+        except (OSError, AttributeError) as err:
+            r["sched_fifo"] = OptionReport(opts.fifo_priority, False, f"not permitted: {err}")
+    else:
+        r["sched_fifo"] = OptionReport(0, False, "off (SCHED_OTHER)")
+    if opts.cpus:
+        try:
+            os.sched_setaffinity(0, set(opts.cpus))
+            got = sorted(os.sched_getaffinity(0))
+            r["cpu_affinity"] = OptionReport(list(opts.cpus), True, f"pinned to {got}")
+        except (OSError, AttributeError) as err:
+            r["cpu_affinity"] = OptionReport(list(opts.cpus), False, f"failed: {err}")
+    else:
+        r["cpu_affinity"] = OptionReport([], False, "off")
+    if opts.mlock:
+        rc = _libc().mlockall(MCL_CURRENT | MCL_FUTURE)
+        detail = "all pages locked" if rc == 0 else f"failed: {os.strerror(ctypes.get_errno())}"
+        r["mlock"] = OptionReport(True, rc == 0, detail)
+    else:
+        r["mlock"] = OptionReport(False, False, "off")
+    if opts.timer_slack_ns:
+        rc = _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(opts.timer_slack_ns), 0, 0, 0)
+        detail = (
+            f"{opts.timer_slack_ns} ns" if rc == 0 else f"failed: {os.strerror(ctypes.get_errno())}"
+        )
+        r["timer_slack"] = OptionReport(opts.timer_slack_ns, rc == 0, detail)
+    else:
+        r["timer_slack"] = OptionReport(0, False, "off (kernel default 50 us)")
+    if opts.cpu_dma_latency:
+        try:
+            fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+            os.write(fd, (0).to_bytes(4, "little"))
+            out._dma_fd = fd
+            r["cpu_dma_latency"] = OptionReport(True, True, "held at 0 us")
+        except OSError as err:
+            r["cpu_dma_latency"] = OptionReport(True, False, f"failed: {err.strerror}")
+    else:
+        r["cpu_dma_latency"] = OptionReport(False, False, "off")
+    if opts.spin_margin_ns:
+        if out.fifo:
+            out.spin_margin_ns = opts.spin_margin_ns
+            r["spin_margin"] = OptionReport(opts.spin_margin_ns, True, "busy-wait before deadlines")
+        else:
+            r["spin_margin"] = OptionReport(
+                opts.spin_margin_ns, False, "ignored: only safe under SCHED_FIFO (TIMING.md 4)"
+            )
+    else:
+        r["spin_margin"] = OptionReport(0, False, "off")
+    return out

@@ -1,0 +1,243 @@
+"""The server around its plant: fixed work order, control semantics, real runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import pytest
+import zmq
+
+from bench_server.app import BenchServer, run_server
+from bench_server.config import load_config
+from bench_server.config.plant import load_bench_params
+from bench_server.io.control import InjectFault, Pause, Reset, SetParam
+from bench_server.plant.ports import PlantInputs, PlantOutputs
+from bench_server.runtime.timing_log import read_log
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from bench_server.plant.bench import BenchParams
+
+
+@pytest.fixture(scope="module")
+def params() -> BenchParams:
+    return load_bench_params(load_config())
+
+
+@dataclass
+class TwinPlant:
+    """In-memory plant that records what it is asked (unit tests only)."""
+
+    calls: list[str]
+    fail_at: int | None = None
+    steps: int = 0
+    inputs: list[PlantInputs] = field(default_factory=list)
+
+    def reset(
+        self, gear: str | None = None, w_out_rad_s: float = 0.0, pressure_bar: float = 10.0
+    ) -> None:
+        self.calls.append(f"reset:{gear}")
+
+    def step(self, inputs: PlantInputs) -> PlantOutputs:
+        self.calls.append(f"step:{inputs.input_torque_set_nm:g}")
+        self.inputs.append(inputs)
+        self.steps += 1
+        if self.fail_at is not None and self.steps == self.fail_at:
+            raise RuntimeError("plant exploded")
+        n = len(inputs.valve_command_ma)
+        return PlantOutputs(
+            self.steps * 1e-3,
+            (0.0,) * 8,
+            1.0,
+            1.0,
+            0.0,
+            0.0,
+            (0.0,) * n,
+            ("S1",) * n,
+            (0.0,) * n,
+            (0.0,) * n,
+            0.0,
+            0.0,
+        )
+
+
+class RecordingPublisher:
+    def __init__(self, calls: list[str]) -> None:
+        self.calls = calls
+        self.sent = self.drops = 0
+
+    def publish(self, topic: bytes, payload: dict) -> bool:
+        self.calls.append(f"publish:{topic.decode()}")
+        json.dumps(payload)
+        self.sent += 1
+        return True
+
+
+def test_work_order_inbox_then_plant_then_publish(params: BenchParams) -> None:
+    import asyncio
+
+    calls: list[str] = []
+    server = BenchServer(load_config(), params, TwinPlant(calls), RecordingPublisher(calls))  # type: ignore[arg-type]
+    loop = asyncio.new_event_loop()
+    fut = loop.create_future()
+    server._inbox.append((SetParam(cmd="set_param", name="input_torque_nm", value=80.0), fut))
+    calls.clear()
+    server.cycle(0)  # index 0 publishes a plant message (decimation 10)
+    # the request was applied before the plant stepped, and telemetry came last
+    assert calls == ["step:80", "publish:plant"]
+    assert fut.result()["inputs"]["input_torque_nm"] == 80.0
+    calls.clear()
+    server.cycle(1)  # no request, no plant message at index 1
+    assert calls == ["step:80"]
+    loop.close()
+
+
+def test_control_semantics(params: BenchParams) -> None:
+    calls: list[str] = []
+    twin = TwinPlant(calls)
+    server = BenchServer(load_config(), params, twin)
+    server._apply(Pause(cmd="pause"))
+    server.cycle(0)
+    assert twin.steps == 0  # paused: no plant step
+    assert server.status()["state"] == "paused"
+    with pytest.raises(ValueError, match="unknown fault"):
+        server._apply(InjectFault(cmd="inject_fault", fault="weak_clutch"))
+    for name, value, match in [
+        ("input_torque_nm", "a", "finite number"),
+        ("pump_on", 1.0, "true or false"),
+        ("gear", "11", "unknown gear"),
+        ("valve_command_ma.X99", 5.0, "unknown element"),
+        ("valve_command_ma.K81", -5.0, r"\[0, 10000\]"),
+        ("nope", 1.0, "unknown parameter"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            server._apply(SetParam(cmd="set_param", name=name, value=value))
+    server._apply(SetParam(cmd="set_param", name="gear", value="none"))
+    assert set(server.inputs.valve_command_ma) == {0.0}
+    server._apply(SetParam(cmd="set_param", name="valve_command_ma.K27", value=500.0))
+    assert server.inputs.valve_command_ma[params.train.element_names.index("K27")] == 500.0
+    server._apply(Reset(cmd="reset", gear="5", output_speed_rad_s=200.0))
+    assert calls[-1] == "reset:5"
+    assert server.inputs.output_speed_set_rad_s == 200.0
+
+
+def test_plant_failure_stops_with_exit_1_and_flushed_log(
+    params: BenchParams, tmp_path: Path
+) -> None:
+    cfg = load_config()
+    cfg = cfg.model_copy(
+        update={
+            "telemetry": replace_model(cfg.telemetry, enabled=False),
+            "control": replace_model(cfg.control, enabled=False),
+        }
+    )
+    log = tmp_path / "t.bstl"
+    result = run_server(cfg, params, str(log), 0.0, plant=TwinPlant([], fail_at=60))
+    assert result.exit_code == 1
+    assert result.error is not None
+    assert "plant exploded" in result.error
+    _, recs = read_log(log)
+    assert recs.size == 60  # every executed cycle, the failing one included
+    assert result.summary["cycles"] == 60
+
+
+def replace_model(model, **changes):
+    return model.model_copy(update=changes)
+
+
+def _spawn(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [
+            sys.executable, "-m", "bench_server", "run",
+            "--timing-log", str(tmp_path / "t.bstl"),
+            "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*", *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )  # fmt: skip
+
+
+def _endpoints(proc: subprocess.Popen[str]) -> dict[str, str]:
+    found: dict[str, str] = {}
+    assert proc.stderr is not None
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(found) < 2:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        for name in ("telemetry", "control"):
+            if line.split()[1:2] == [name]:
+                found[name] = line.split()[-1]
+    return found
+
+
+def test_real_run_for_2_s(tmp_path: Path) -> None:
+    proc = _spawn(tmp_path, "--duration", "2")
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "stopped after 2000 cycles" in out
+    header, recs = read_log(tmp_path / "t.bstl")
+    assert recs.size == 2000
+    assert header.period_ns == 1_000_000
+    assert recs["index"][-1] + 1 == 2000 + int(recs["skipped"].sum())
+    assert "timer" in err
+    assert "timerfd" in err
+
+
+def test_sigterm_flushes_the_log_and_exits_0_with_a_slow_subscriber(tmp_path: Path) -> None:
+    proc = _spawn(tmp_path)
+    ends = _endpoints(proc)
+    ctx = zmq.Context.instance()
+    sub = ctx.socket(zmq.SUB)  # subscribes and never reads
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    sub.setsockopt(zmq.RCVHWM, 1)
+    sub.connect(ends["telemetry"])
+    req = ctx.socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.setsockopt(zmq.RCVTIMEO, 10_000)
+    req.connect(ends["control"])
+    req.send(b"not json")
+    assert json.loads(req.recv())["ok"] is False
+    req.send_json({"cmd": "set_param", "name": "input_torque_nm", "value": 60.0})
+    rep = req.recv_json()
+    assert rep["ok"] is True
+    assert rep["result"]["inputs"]["input_torque_nm"] == 60.0
+    time.sleep(1.5)
+    req.send_json({"cmd": "status"})
+    status = req.recv_json()["result"]
+    assert status["executed_cycles"] > 500
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert out.count("\n") == 1
+    assert out.startswith("bench-server: stopped after")
+    _, recs = read_log(tmp_path / "t.bstl")
+    cycles = int(out.split("stopped after ")[1].split()[0])
+    assert recs.size == cycles >= status["executed_cycles"]
+    req.close(0)
+    sub.close(0)
+
+
+def test_control_stop_command(tmp_path: Path) -> None:
+    proc = _spawn(tmp_path)
+    ends = _endpoints(proc)
+    req = zmq.Context.instance().socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.setsockopt(zmq.RCVTIMEO, 10_000)
+    req.connect(ends["control"])
+    req.send_json({"cmd": "stop"})
+    assert req.recv_json()["ok"] is True
+    _out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0
+    assert os.path.getsize(tmp_path / "t.bstl") > 64
+    req.close(0)
