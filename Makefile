@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out
 
-.PHONY: run experiments test lint typecheck pytest clean
+.PHONY: run experiments test lint typecheck pytest sysdeps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -38,7 +38,10 @@ lint: $(VENV)/.dev
 typecheck: $(VENV)/.dev
 	$(BIN)/mypy
 
-pytest: $(VENV)/.dev
+sysdeps:
+	bash scripts/sysdeps.sh
+
+pytest: $(VENV)/.dev sysdeps
 	$(BIN)/pytest
 
 test: lint typecheck pytest

@@ -12,6 +12,7 @@ Sub-commands::
     bench-server experiment overlap-shift   [--config FILE] [--json] [--out DIR] [--tau MS,...]
     bench-server bench components           [--json] [--steps N] [--repeat N]
     bench-server bench plant                [--config FILE] [--json] [--seconds S] [--batch N]
+    bench-server bench timing               [--config FILE] [--json] [--seconds S] [--sched C]
 
 Exit codes: 0 success, 2 bad configuration or usage (one line on stderr, no traceback).
 """
@@ -294,6 +295,20 @@ def _cmd_timing_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_timing(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import timing
+    from bench_server.config.plant import load_bench_params
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)):
+        raise ConfigError("command line", "--seconds", "must be positive")
+    cfg = load_config(args.config)
+    params = load_bench_params(cfg, args.config)
+    scheds = ["other", "fifo"] if args.sched == "both" else [args.sched]
+    runs = [timing.run(cfg, params, args.seconds, s) for s in scheds]
+    _emit(runs[0] if len(runs) == 1 else {"runs": runs}, args.json)
+    return 0
+
+
 def _cmd_bench_components(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import components
 
@@ -391,6 +406,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--seconds", type=float, default=10.0, help="simulated time (s)")
     pl.add_argument("--batch", type=int, default=8, help="benches in the batch run")
     pl.set_defaults(func=_cmd_bench_plant)
+    tb = bench_sub.add_parser("timing", help="server cycle latency vs cyclictest, same run")
+    _common(tb, config=True, out=False)
+    tb.add_argument("--seconds", type=float, default=60.0, help="run length (s)")
+    tb.add_argument(
+        "--sched", choices=["other", "fifo", "both"], default="other", help="scheduling class"
+    )
+    tb.set_defaults(func=_cmd_bench_timing)
     return parser
 
 

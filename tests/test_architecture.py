@@ -59,13 +59,14 @@ def _imports(path: Path) -> set[str]:
     return modules
 
 
-@pytest.mark.parametrize(
-    ("package", "forbidden"),
-    [
-        ("runtime", ("bench_server.plant", "bench_server.io", "bench_server.plc", "bench_server.ecu", "bench_server.config")),
-        ("io", ("bench_server.plant", "bench_server.plc", "bench_server.ecu", "bench_server.runtime", "bench_server.config")),
-    ],
-)  # fmt: skip
+_BS = "bench_server."
+LAYER_RULES = [
+    ("runtime", tuple(_BS + m for m in ("plant", "io", "plc", "ecu", "config"))),
+    ("io", tuple(_BS + m for m in ("plant", "plc", "ecu", "runtime", "config"))),
+]
+
+
+@pytest.mark.parametrize(("package", "forbidden"), LAYER_RULES)
 def test_import_direction(package: str, forbidden: tuple[str, ...]) -> None:
     for path in sorted((PKG / package).rglob("*.py")):
         bad = [m for m in _imports(path) if m.startswith(forbidden)]
