@@ -9,12 +9,14 @@ by the cycle, which is the single writer.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import signal
 import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import zmq
@@ -378,6 +380,12 @@ async def _serve(
     summ["log_buffers_added"] = log.extra_buffers
     if log.error is not None:
         error = error or f"timing log: {log.error}"
+    if timing_log is not None:
+        summ["error"] = error
+        try:
+            Path(f"{timing_log}.summary.json").write_text(json.dumps(summ, indent=2) + "\n")
+        except OSError as err:
+            error = error or f"cannot write the summary: {err}"
     return RunResult(1 if error else 0, summ, options, error)
 
 

@@ -147,6 +147,7 @@ def test_plant_failure_stops_with_exit_1_and_flushed_log(
     _, recs = read_log(log)
     assert recs.size == 60  # every executed cycle, the failing one included
     assert result.summary["cycles"] == 60
+    assert "plant exploded" in json.loads(Path(f"{log}.summary.json").read_text())["error"]
 
 
 def replace_model(model, **changes):
