@@ -380,12 +380,6 @@ async def _serve(
     summ["log_buffers_added"] = log.extra_buffers
     if log.error is not None:
         error = error or f"timing log: {log.error}"
-    if timing_log is not None:
-        summ["error"] = error
-        try:
-            Path(f"{timing_log}.summary.json").write_text(json.dumps(summ, indent=2) + "\n")
-        except OSError as err:
-            error = error or f"cannot write the summary: {err}"
     return RunResult(1 if error else 0, summ, options, error)
 
 
@@ -416,6 +410,14 @@ def run_server(
         # load (or compile) the kernel now, not in the first timed cycle
         FastBench(params).step(PlantInputs((0.0,) * len(params.elements)))
     with asyncio.Runner(loop_factory=loop_factory) as runner:
-        return runner.run(
+        result = runner.run(
             _serve(cfg, params, plant, timing_log, duration_s, report or (lambda _o: None))
         )
+    if timing_log is None:
+        return result
+    summ = {**result.summary, "error": result.error}
+    try:
+        Path(f"{timing_log}.summary.json").write_text(json.dumps(summ, indent=2) + "\n")
+    except OSError as err:
+        return replace(result, exit_code=1, error=result.error or f"cannot write summary: {err}")
+    return result

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
@@ -22,8 +23,6 @@ from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.runtime.timing_log import read_log
 
 if TYPE_CHECKING:
-    from pathlib import Path
-
     from bench_server.plant.bench import BenchParams
 
 
