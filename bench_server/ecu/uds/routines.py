@@ -1,0 +1,106 @@
+"""Long-running UDS routines, stepped every cycle by the UDS server's ``poll``.
+
+**0x0201 overlapping upshift** (paper section 3), option record
+``from_gear (1 byte, 10 = R) | to_gear | tau_ms (uint16)``: the TCU takes over the element
+pressures (IO overrides), applies the on-coming element C2 at ``shift_pressure_bar``, sleeps
+tau, releases the off-going element C1, waits for synchronisation (``|R_T - R_to|`` below
+``sync_tolerance`` of ``R_to``), then ``adjust_delay_s`` later raises C2 to
+``hold_pressure_bar``.  Result record: ``status (0 ok, 1 no synchronisation within
+timeout_s) | sync_time_ms (uint16, from the C2 command; FFFF if none) | tau_ms (uint16)``.
+The elements stay overridden in the new gear until control is returned (0x2F 00) or the
+session ends.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from bench_server.ecu.uds.codes import Nrc
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from bench_server.ecu.tcu import Tcu
+    from bench_server.plant.ports import PlantOutputs
+
+
+class RoutineError(Exception):
+    """A routine cannot start; carries the NRC to answer with."""
+
+    def __init__(self, nrc: Nrc, reason: str) -> None:
+        super().__init__(reason)
+        self.nrc = nrc
+
+
+def gear_name(code: int) -> str:
+    """Gear byte of the option record -> gear name."""
+    return "R" if code == 10 else str(code)
+
+
+@dataclass
+class OverlapShiftRoutine:
+    """State of one running overlap shift."""
+
+    tcu: Tcu
+    c1: str
+    c2: str
+    to_ratio: float
+    tau_s: float
+    t0_s: float
+    shift_pressure_bar: float = 6.0
+    hold_pressure_bar: float = 12.0
+    adjust_delay_s: float = 0.1
+    sync_tolerance: float = 0.005
+    timeout_s: float = 3.0
+    released: bool = False
+    synced_s: float | None = None
+    on_done: Callable[[bytes], bytes] = field(default=lambda record: record)
+
+    @classmethod
+    def start(cls, tcu: Tcu, options: bytes, now_s: float) -> OverlapShiftRoutine:
+        """Check the options and the TCU's state; take over the element pressures.
+
+        :raises RoutineError: 0x13 bad length, 0x31 unknown gears or not a single swap,
+            0x22 the TCU is not in the from-gear.
+        """
+        if len(options) != 4:
+            raise RoutineError(Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT, "4 option bytes")
+        frm, to = gear_name(options[0]), gear_name(options[1])
+        (tau_ms,) = struct.unpack(">H", options[2:4])
+        gears = tcu.p.gears
+        if frm not in gears or to not in gears:
+            raise RoutineError(Nrc.REQUEST_OUT_OF_RANGE, "unknown gear")
+        off, on = set(gears[frm]) - set(gears[to]), set(gears[to]) - set(gears[frm])
+        if len(off) != 1 or len(on) != 1 or tau_ms > 5000:
+            raise RoutineError(Nrc.REQUEST_OUT_OF_RANGE, "not a single-swap shift or tau > 5 s")
+        if tcu.gear != frm:
+            raise RoutineError(Nrc.CONDITIONS_NOT_CORRECT, f"not in gear {frm} (in {tcu.gear})")
+        r = cls(tcu, off.pop(), on.pop(), tcu.p.ratios[to], tau_ms / 1000.0, now_s)
+        for name in tcu.p.elements:
+            tcu.overrides[name] = r.hold_pressure_bar if name in gears[frm] else 0.0
+        tcu.overrides[r.c2] = r.shift_pressure_bar
+        return r
+
+    def step(self, now_s: float, plant: PlantOutputs | None) -> bytes | None:
+        """Advance; return the final positive response when done."""
+        t = now_s - self.t0_s
+        ov = self.tcu.overrides
+        if not self.released and t >= self.tau_s:
+            ov[self.c1] = 0.0
+            self.released = True
+        if self.synced_s is None and plant is not None and abs(plant.w_out_rad_s) > 1.0:
+            ratio = plant.w_in_rad_s / plant.w_out_rad_s
+            if self.released and abs(ratio - self.to_ratio) <= self.sync_tolerance * abs(
+                self.to_ratio
+            ):
+                self.synced_s = t
+        if self.synced_s is not None and t >= self.synced_s + self.adjust_delay_s:
+            ov[self.c2] = self.hold_pressure_bar
+            record = struct.pack(">BHH", 0, round(self.synced_s * 1000), round(self.tau_s * 1000))
+            return self.on_done(record)
+        if t > self.timeout_s:
+            record = struct.pack(">BHH", 1, 0xFFFF, round(self.tau_s * 1000))
+            return self.on_done(record)
+        return None

@@ -1,0 +1,101 @@
+"""TCU in closed loop with the compiled plant: gear estimate, timeout, DTCs, the shift routine."""
+
+from __future__ import annotations
+
+import struct
+from typing import TYPE_CHECKING
+
+from bench_server.ecu.dtc import CONFIRMED, TEST_FAILED, Dtc
+from bench_server.ecu.tcu import Tcu, TcuCommand
+from bench_server.ecu.uds.server import UdsServer
+from bench_server.plant.kernel import FastBench
+from bench_server.plant.ports import PlantInputs
+from tests.ecu.conftest import unlock
+
+if TYPE_CHECKING:
+    from bench_server.plant.bench import BenchParams
+
+DT = 1e-3
+
+
+def gear_command(tcu: Tcu, gear: str, bar: float = 12.0) -> TcuCommand:
+    els = tcu.p.gears[gear]
+    return TcuCommand(tuple(bar if n in els else 0.0 for n in tcu.p.elements))
+
+
+class Loop:
+    def __init__(self, params: BenchParams, tcu: Tcu, gear: str = "3") -> None:
+        self.plant = FastBench(params)
+        self.plant.reset(gear, 100.0, 12.0)
+        self.tcu = tcu
+        self.t = 0.0
+        self.out = None
+
+    def cycle(self, command: TcuCommand | None, uds: UdsServer | None = None) -> list[bytes]:
+        sent = uds.poll(self.t, self.out) if uds is not None else []
+        valves, pump = self.tcu.step(self.t, command, self.out)
+        self.out = self.plant.step(PlantInputs(valves, pump, True, 50.0, 100.0))
+        self.t += DT
+        return sent
+
+
+def test_valve_commands_follow_the_calibration(tcu: Tcu) -> None:
+    assert tcu.current_ma(8.0) == 500.0
+    assert tcu.current_ma(-1.0) == 0.0
+    assert tcu.current_ma(99.0) == 1000.0
+
+
+def test_gear_estimate_and_command_timeout(bench_params: BenchParams, tcu: Tcu) -> None:
+    loop = Loop(bench_params, tcu)
+    for _ in range(200):
+        loop.cycle(gear_command(tcu, "3"))
+    assert tcu.gear == "3"
+    assert not tcu.timed_out
+    for _ in range(40):  # commands stop arriving: 30 ms timeout
+        loop.cycle(None)
+    assert tcu.timed_out
+    assert set(tcu.commanded_bar()) == {0.0}
+    assert (
+        tcu.dtcs.status[Dtc.COMMAND_TIMEOUT] & (TEST_FAILED | CONFIRMED) == TEST_FAILED | CONFIRMED
+    )
+    loop.cycle(gear_command(tcu, "3"))
+    assert not tcu.timed_out
+    assert tcu.dtcs.status[Dtc.COMMAND_TIMEOUT] & TEST_FAILED == 0  # passed again, still confirmed
+    assert tcu.dtcs.status[Dtc.COMMAND_TIMEOUT] & CONFIRMED
+
+
+def test_pressure_out_of_range_dtc(bench_params: BenchParams, tcu: Tcu) -> None:
+    loop = Loop(bench_params, tcu)
+    for _ in range(800):  # no oil pump: commanded pressure never builds
+        sent = gear_command(tcu, "3")
+        loop.cycle(TcuCommand(sent.pressure_bar, pump_enable=False))
+    assert tcu.dtcs.status[Dtc.PRESSURE_OUT_OF_RANGE] & TEST_FAILED
+
+
+def test_overlap_shift_routine_end_to_end(bench_params: BenchParams, tcu: Tcu) -> None:
+    uds = UdsServer(tcu)
+    loop = Loop(bench_params, tcu)
+    cmd = gear_command(tcu, "3")
+    for _ in range(100):
+        loop.cycle(cmd)
+    unlock(uds, now=loop.t)
+    assert uds.request(b"\x31\x01\x02\x01\x03\x04\x00\xfa", loop.t) == [b"\x7f\x31\x78"]
+    assert uds.request(b"\x22\xf1\x90", loop.t) == [b"\x7f\x22\x22"]  # busy
+    responses: list[bytes] = []
+    for _ in range(3000):
+        responses += loop.cycle(cmd, uds)
+        if responses and responses[-1][0] == 0x71:
+            break
+    assert responses[:-1] == [b"\x7f\x31\x78"] * (len(responses) - 1)
+    final = responses[-1]
+    assert final[:4] == b"\x71\x01\x02\x01"
+    status, sync_ms, tau_ms = struct.unpack(">BHH", final[4:])
+    assert status == 0
+    assert tau_ms == 250
+    assert 300 < sync_ms < 700  # C2 grips after its fill time, then synchronises
+    for _ in range(200):
+        loop.cycle(cmd, uds)
+    assert tcu.gear == "4"
+    r = loop.out.w_in_rad_s / loop.out.w_out_rad_s
+    assert abs(r - float(bench_params.train.gears["4"].ratio)) < 1e-3
+    assert uds.request(b"\x31\x03\x02\x01", loop.t) == [b"\x71\x03\x02\x01" + final[4:]]
