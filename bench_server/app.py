@@ -22,6 +22,9 @@ from typing import TYPE_CHECKING, Any
 import zmq
 
 from bench_server.core.errors import ConfigError, PlantDivergedError
+from bench_server.ecu.tcu import Tcu, TcuCommand, TcuParams
+from bench_server.ecu.uds.server import UdsParams, UdsServer
+from bench_server.io.can_endpoint import CanEndpoint, IsoTpChannel
 from bench_server.io.control import (
     ControlServer,
     InjectFault,
@@ -34,7 +37,6 @@ from bench_server.io.control import (
     Stop,
 )
 from bench_server.io.telemetry import Publisher
-from bench_server.plant.hydraulics import valve_command_for
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.runtime import realtime
@@ -51,25 +53,65 @@ if TYPE_CHECKING:
 
 @dataclass
 class BenchServer:
-    """The cycle's work and the control handler around one plant."""
+    """The cycle's work and the control handler around one plant and its TCU."""
 
     cfg: BenchConfig
     params: BenchParams
     plant: Any
     publisher: Publisher | None = None
+    can: CanEndpoint | None = None
     inputs: PlantInputs = field(init=False)
+    tcu: Tcu = field(init=False)
+    uds: UdsServer = field(init=False)
+    isotp: IsoTpChannel | None = None
     paused: bool = False
     last: PlantOutputs | None = None
     runner: CycleRunner | None = None
     t_start_ns: int = 0
+    t_s: float = 0.0
+    unknown_frames: int = 0
     _inbox: deque[tuple[Request, asyncio.Future[dict[str, Any]]]] = field(default_factory=deque)
     _timing: list[tuple[int, int, int, int, int, int]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        """Set the start inputs from ``[start]``."""
-        st = self.cfg.start
+        """Build the TCU and its UDS server; set the start inputs from ``[start]``."""
+        st, tr, tc = self.cfg.start, self.params.train, self.cfg.tcu
+        act = self.params.elements[0].actuator
+        self.tcu = Tcu(
+            TcuParams(
+                elements=tr.element_names,
+                gears={g: v.elements for g, v in tr.gears.items()},
+                ratios={g: float(v.ratio) for g, v in tr.gears.items()},
+                calib_pressure_bar=act.valve.y,
+                calib_current_ma=act.valve.x,
+                max_pressure_command_bar=max(act.valve.y),
+                command_timeout_s=tc.command_timeout_s,
+                ratio_tolerance=tc.ratio_tolerance,
+                pressure_tolerance_bar=tc.pressure_tolerance_bar,
+                fault_time_s=tc.fault_time_s,
+                vin=tc.vin,
+                serial=tc.serial,
+            )
+        )
+        u = self.cfg.uds
+        self.uds = UdsServer(
+            self.tcu,
+            UdsParams(
+                p2_ms=u.p2_ms, p2_star_ms=u.p2_star_ms, s3_timeout_s=u.s3_timeout_s,
+                key_mask=u.key_mask, pending_interval_s=min(2.0, u.p2_star_ms / 2000.0),
+            ),
+        )  # fmt: skip
+        if self.can is not None:
+            self.isotp = IsoTpChannel(
+                self.can,
+                u.request_id,
+                u.response_id,
+                {"stmin": u.stmin_ms, "blocksize": u.blocksize},
+            )
+        # the manual command source until CAN command frames arrive (no timeout before them)
+        self.tcu.command = TcuCommand(self._gear_pressures(st.gear), st.pump_on)
         self.inputs = PlantInputs(
-            self._gear_commands(st.gear),
+            (0.0,) * len(tr.element_names),
             st.pump_on,
             st.drives_enabled,
             st.input_torque_nm,
@@ -78,15 +120,24 @@ class BenchServer:
         self.plant.reset(st.gear, st.output_speed_rad_s, st.hold_pressure_bar)
 
     # -- control -----------------------------------------------------------------------
-    def _gear_commands(self, gear: str | None) -> tuple[float, ...]:
+    def _gear_pressures(self, gear: str | None) -> tuple[float, ...]:
         names = self.params.train.element_names
         if gear is None:
             return (0.0,) * len(names)
         if gear not in self.params.train.gears:
             raise ValueError(f"unknown gear {gear!r}; gears: {', '.join(self.params.train.gears)}")
         els = self.params.train.gears[gear].elements
-        on = valve_command_for(self.params.elements[0].actuator, self.cfg.start.hold_pressure_bar)
-        return tuple(on if n in els else 0.0 for n in names)
+        return tuple(self.cfg.start.hold_pressure_bar if n in els else 0.0 for n in names)
+
+    def _set_command(
+        self, pressures: tuple[float, ...] | None = None, pump: bool | None = None
+    ) -> None:
+        cur = self.tcu.command or TcuCommand((0.0,) * len(self.params.train.element_names))
+        self.tcu.command = TcuCommand(
+            pressures if pressures is not None else cur.pressure_bar,
+            cur.pump_enable if pump is None else pump,
+            cur.eol_mode,
+        )
 
     async def handle(self, req: Request) -> dict[str, Any]:
         """Queue a request for the cycle and wait for its result (control endpoint)."""
@@ -102,11 +153,10 @@ class BenchServer:
         elif isinstance(req, Resume):
             self.paused = False
         elif isinstance(req, Reset):
-            cmds = self._gear_commands(req.gear)
+            pressures = self._gear_pressures(req.gear)
             self.plant.reset(req.gear, req.output_speed_rad_s, self.cfg.start.hold_pressure_bar)
-            self.inputs = replace(
-                self.inputs, valve_command_ma=cmds, output_speed_set_rad_s=req.output_speed_rad_s
-            )
+            self._set_command(pressures)
+            self.inputs = replace(self.inputs, output_speed_set_rad_s=req.output_speed_rad_s)
         elif isinstance(req, SetParam):
             self.inputs = self._set(req.name, req.value)
         elif isinstance(req, InjectFault):
@@ -126,27 +176,30 @@ class BenchServer:
             if not isinstance(value, bool):
                 raise ValueError(f"{name} needs true or false, got {value!r}")
             if name == "pump_on":
-                return replace(inp, pump_on=value)
+                self._set_command(pump=value)
+                return inp
             return replace(inp, drives_enabled=value)
         if name == "gear":
             if not isinstance(value, str):
                 raise ValueError(f"gear needs a gear name or 'none', got {value!r}")
-            return replace(
-                inp, valve_command_ma=self._gear_commands(None if value == "none" else value)
-            )
-        if name.startswith("valve_command_ma."):
+            self._set_command(self._gear_pressures(None if value == "none" else value))
+            return inp
+        if name.startswith("pressure_bar."):
             el = name.split(".", 1)[1]
             names = self.params.train.element_names
             if el not in names:
                 raise ValueError(f"unknown element {el!r}; elements: {', '.join(names)}")
-            if not numeric or not 0.0 <= float(value) <= 1e4:
-                raise ValueError(f"{name} needs a number in [0, 10000] mA, got {value!r}")
-            cmds = list(inp.valve_command_ma)
-            cmds[names.index(el)] = float(value)
-            return replace(inp, valve_command_ma=tuple(cmds))
+            top = self.tcu.p.max_pressure_command_bar
+            if not numeric or not 0.0 <= float(value) <= top:
+                raise ValueError(f"{name} needs a number in [0, {top:g}] bar, got {value!r}")
+            cmd = self.tcu.command
+            pressures = list(cmd.pressure_bar if cmd else (0.0,) * len(names))
+            pressures[names.index(el)] = float(value)
+            self._set_command(tuple(pressures))
+            return inp
         raise ValueError(
             f"unknown parameter {name!r}; settable: input_torque_nm, output_speed_rad_s, "
-            "pump_on, drives_enabled, gear, valve_command_ma.<element>"
+            "pump_on, drives_enabled, gear, pressure_bar.<element>"
         )
 
     def status(self) -> dict[str, Any]:
@@ -175,13 +228,23 @@ class BenchServer:
                 "input_torque_nm": self.inputs.input_torque_set_nm,
                 "output_speed_rad_s": self.inputs.output_speed_set_rad_s,
             },
+            "tcu": {
+                "gear": self.tcu.gear,
+                "command_timed_out": self.tcu.timed_out,
+                "session": int(self.uds.session),
+                "unlocked": self.uds.unlocked,
+                "dtcs": {f"{c:06X}": st for c, st in self.tcu.dtcs.matching(0xFF)},
+            },
+            "can": None
+            if self.can is None
+            else {**vars(self.can.counters), "unknown_frames": self.unknown_frames},
             "w_in_rad_s": out.w_in_rad_s if out else 0.0,
             "w_out_rad_s": out.w_out_rad_s if out else 0.0,
         }
 
     # -- the cycle ----------------------------------------------------------------------
     def cycle(self, k: int) -> None:
-        """One cycle: inbox -> plant -> telemetry."""
+        """One cycle: inboxes -> ECU (UDS, TCU) -> plant -> outboxes and telemetry."""
         while self._inbox:
             req, fut = self._inbox.popleft()
             if fut.done():  # the requester gave up
@@ -190,11 +253,32 @@ class BenchServer:
                 fut.set_result(self._apply(req))
             except ValueError as err:
                 fut.set_exception(err)
+        t = self.t_s
+        iso = self.isotp
+        if self.can is not None and iso is not None:
+            if self.can.failure is not None:
+                raise RuntimeError(self.can.failure)
+            for msg in self.can.drain():
+                if msg.arbitration_id == iso.rxid and not msg.is_extended_id:
+                    iso.feed(msg)
+                else:
+                    self.unknown_frames += 1
+            for payload in iso.process():
+                for resp in self.uds.request(payload, t):
+                    iso.send(resp)
+        for resp in self.uds.poll(t, self.last):
+            if iso is not None:
+                iso.send(resp)
+        valves, pump = self.tcu.step(t, None, self.last)
+        self.inputs = replace(self.inputs, valve_command_ma=valves, pump_on=pump)
         if not self.paused:
             out = self.plant.step(self.inputs)
             if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
                 raise PlantDivergedError(f"plant state not finite in cycle {k}")
             self.last = out
+        if iso is not None:
+            iso.process()
+        self.t_s = t + self.params.cycle_s
         if self.publisher is not None:
             self._publish(k)
 
@@ -322,8 +406,23 @@ async def _serve(
         timing_log, period, schedule.t0_ns, time.time_ns() + (schedule.t0_ns - clock.now_ns())
     )
     publisher = control = None
-    server = BenchServer(cfg, params, plant)
-    closers: list[Any] = []
+    can_ep = None
+    if cfg.can.enabled:
+        try:
+            can_ep = CanEndpoint(cfg.can.interface, cfg.can.channel, cfg.can.rx_queue_frames)
+        except Exception as err:  # python-can raises many types for a bad interface/channel
+            raise ConfigError(
+                "configuration",
+                "can.interface",
+                f"cannot open {cfg.can.interface}:{cfg.can.channel}: {type(err).__name__}: {err}",
+            ) from err
+    closers: list[Any] = [can_ep.close] if can_ep is not None else []
+    try:
+        server = BenchServer(cfg, params, plant, can=can_ep)
+    except BaseException:
+        for close in closers:
+            close()
+        raise
     loop = asyncio.get_running_loop()
     tasks: list[asyncio.Task[None]] = []
     error: str | None = None
@@ -355,6 +454,13 @@ async def _serve(
             closers.append(control.close)
             tasks.append(asyncio.create_task(control.serve(), name="control"))
             options["control"] = {"effective": True, "detail": control.endpoint}
+        if can_ep is not None:
+            can_ep.start(loop)
+            options["can"] = {
+                "effective": True,
+                "detail": f"{cfg.can.interface}:{cfg.can.channel}, UDS "
+                f"0x{cfg.uds.request_id:03X} -> 0x{cfg.uds.response_id:03X}",
+            }
         report(options)
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, runner.stop)

@@ -18,7 +18,7 @@ import zmq
 from bench_server.app import BenchServer, run_server
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
-from bench_server.io.control import InjectFault, Pause, Reset, SetParam
+from bench_server.io.control import InjectFault, Pause, Reset, Resume, SetParam
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.runtime.timing_log import read_log
 
@@ -113,16 +113,21 @@ def test_control_semantics(params: BenchParams) -> None:
         ("input_torque_nm", "a", "finite number"),
         ("pump_on", 1.0, "true or false"),
         ("gear", "11", "unknown gear"),
-        ("valve_command_ma.X99", 5.0, "unknown element"),
-        ("valve_command_ma.K81", -5.0, r"\[0, 10000\]"),
+        ("pressure_bar.X99", 5.0, "unknown element"),
+        ("pressure_bar.K81", -5.0, r"\[0, 16\] bar"),
         ("nope", 1.0, "unknown parameter"),
     ]:
         with pytest.raises(ValueError, match=match):
             server._apply(SetParam(cmd="set_param", name=name, value=value))
     server._apply(SetParam(cmd="set_param", name="gear", value="none"))
-    assert set(server.inputs.valve_command_ma) == {0.0}
-    server._apply(SetParam(cmd="set_param", name="valve_command_ma.K27", value=500.0))
-    assert server.inputs.valve_command_ma[params.train.element_names.index("K27")] == 500.0
+    assert server.tcu.command is not None
+    assert set(server.tcu.command.pressure_bar) == {0.0}
+    server._apply(SetParam(cmd="set_param", name="pressure_bar.K27", value=8.0))
+    server._apply(Resume(cmd="resume"))
+    server.cycle(1)
+    k27 = params.train.element_names.index("K27")
+    assert server.inputs.valve_command_ma[k27] == 500.0  # through the TCU calibration
+    assert twin.inputs[-1].valve_command_ma[k27] == 500.0
     server._apply(Reset(cmd="reset", gear="5", output_speed_rad_s=200.0))
     assert calls[-1] == "reset:5"
     assert server.inputs.output_speed_set_rad_s == 200.0

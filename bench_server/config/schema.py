@@ -14,7 +14,15 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
-from bench_server.config.server import ControlConfig, RuntimeConfig, StartConfig, TelemetryConfig
+from bench_server.config.server import (
+    CanConfig,
+    ControlConfig,
+    RuntimeConfig,
+    StartConfig,
+    TcuConfig,
+    TelemetryConfig,
+    UdsConfig,
+)
 
 
 class _Model(BaseModel):
@@ -188,6 +196,9 @@ class BenchConfig(_Model):
     telemetry: TelemetryConfig = Field(TelemetryConfig(), description="ZeroMQ telemetry")
     control: ControlConfig = Field(ControlConfig(), description="ZeroMQ control")
     start: StartConfig = Field(StartConfig(), description="plant inputs at start-up")
+    can: CanConfig = Field(CanConfig(), description="CAN bus of the TCU")
+    uds: UdsConfig = Field(UdsConfig(), description="UDS diagnostics")
+    tcu: TcuConfig = Field(TcuConfig(), description="TCU calibration and identification")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

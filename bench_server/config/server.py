@@ -116,3 +116,40 @@ class StartConfig(_Model):
         if abs(self.output_speed_rad_s) > 1000.0:
             raise ValueError("output_speed_rad_s beyond 1000 rad/s")
         return self
+
+
+class CanConfig(_Model):
+    """The CAN bus of the TCU (python-can: interface and channel passed unchanged)."""
+
+    enabled: bool = Field(True, description="open the CAN bus")
+    interface: str = Field(
+        "virtual", description="python-can interface: socketcan on a real bench, virtual in-process"
+    )
+    channel: str = Field("vcan0", description="python-can channel, e.g. vcan0")
+    rx_queue_frames: int = Field(4096, ge=16, le=1_000_000, description="receive queue bound")
+
+
+class UdsConfig(_Model):
+    """UDS diagnostics over ISO-TP."""
+
+    request_id: int = Field(0x7E1, ge=0, le=0x7FF, description="physical request CAN id")
+    response_id: int = Field(0x7E9, ge=0, le=0x7FF, description="response CAN id")
+    key_mask: int = Field(
+        0x5A3C96E1, ge=0, le=0xFFFFFFFF, description="security access: key = seed XOR key_mask"
+    )
+    s3_timeout_s: float = Field(5.0, gt=0.0, description="session timeout without a request")
+    p2_ms: int = Field(50, ge=1, le=65535, description="P2 server (ms)")
+    p2_star_ms: int = Field(5000, ge=10, le=655350, description="P2* server (ms)")
+    stmin_ms: int = Field(0, ge=0, le=127, description="ISO-TP STmin we ask the tester for")
+    blocksize: int = Field(8, ge=0, le=255, description="ISO-TP block size we ask for")
+
+
+class TcuConfig(_Model):
+    """TCU calibration and identification."""
+
+    command_timeout_s: float = Field(0.03, gt=0.0, description="no command frame -> safe state")
+    ratio_tolerance: float = Field(0.01, gt=0.0, description="relative ratio tolerance (DTC)")
+    pressure_tolerance_bar: float = Field(1.5, gt=0.0, description="pressure DTC tolerance")
+    fault_time_s: float = Field(0.5, gt=0.0, description="debounce of the DTCs")
+    vin: str = Field("WDD2050001A000001", min_length=17, max_length=17, description="VIN (F190)")
+    serial: str = Field("TCU725-000001", min_length=1, max_length=32, description="serial (F18C)")

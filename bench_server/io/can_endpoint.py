@@ -1,0 +1,166 @@
+"""CAN endpoint: a python-can bus, a bounded receive queue, ISO-TP channels for the cycle.
+
+Reception runs on python-can's :class:`can.Notifier` bound to the event loop (``add_reader``
+on socketcan, a reader thread on other interfaces).  Every frame lands in a bounded deque:
+when it is full the oldest frames are dropped and counted (``rx_overflow``), so a burst
+neither stalls the cycle nor grows memory.  A listener error or a dead interface is recorded
+in :attr:`CanEndpoint.failure` and the server stops on it (python-can#1912, #1865 show how
+such errors otherwise vanish).  Transmission happens from the cycle with a zero timeout;
+failed sends are counted.
+
+:class:`IsoTpChannel` wraps can-isotp's sans-I/O ``TransportLayerLogic``: the cycle feeds it
+the frames of its receive id and calls :meth:`IsoTpChannel.process`.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import isotp
+
+
+@dataclass
+class CanCounters:
+    """Counters of one endpoint."""
+
+    rx: int = 0
+    rx_overflow: int = 0
+    tx: int = 0
+    tx_errors: int = 0
+    errors: list[str] = field(default_factory=list)
+
+
+class _Listener(can.Listener):
+    def __init__(self, endpoint: CanEndpoint) -> None:
+        self.endpoint = endpoint
+
+    def on_message_received(self, msg: can.Message) -> None:
+        ep = self.endpoint
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        if len(ep.queue) == ep.queue.maxlen:
+            ep.counters.rx_overflow += 1
+        ep.queue.append(msg)
+        ep.counters.rx += 1
+
+    def on_error(self, exc: Exception) -> None:
+        self.endpoint.failure = f"CAN receive failed: {type(exc).__name__}: {exc}"
+
+
+class CanEndpoint:
+    """One CAN bus for the server.
+
+    :param interface: python-can interface (``socketcan``, ``virtual``, ...), passed unchanged.
+    :param channel: python-can channel (``vcan0``, ...), passed unchanged.
+    :param rx_queue: bound of the receive queue (frames).
+    :param kwargs: further python-can bus arguments.
+    """
+
+    def __init__(self, interface: str, channel: str, rx_queue: int = 4096, **kwargs: Any) -> None:
+        """Open the bus (raises ``can.CanError`` / ``OSError`` on failure)."""
+        self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
+        self.queue: collections.deque[can.Message] = collections.deque(maxlen=rx_queue)
+        self.counters = CanCounters()
+        self.failure: str | None = None
+        self._notifier: can.Notifier | None = None
+        self._closed = False
+
+    def start(self, loop: Any = None) -> None:
+        """Start receiving (on the given event loop, if any)."""
+        self._notifier = can.Notifier(self.bus, [_Listener(self)], timeout=0.1, loop=loop)
+
+    def drain(self) -> list[can.Message]:
+        """Take every received frame (cycle side)."""
+        out = list(self.queue)
+        self.queue.clear()
+        return out
+
+    def send(self, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> bool:
+        """Send one frame without waiting; return False (and count) on failure."""
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=is_extended_id)
+        try:
+            self.bus.send(msg, timeout=0.0)
+        except (can.CanError, OSError) as err:
+            self.counters.tx_errors += 1
+            if len(self.counters.errors) < 20:
+                self.counters.errors.append(str(err))
+            return False
+        self.counters.tx += 1
+        return True
+
+    def close(self) -> None:
+        """Stop the notifier and shut the bus down (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._notifier is not None:
+            self._notifier.stop(timeout=1.0)
+        self.bus.shutdown()
+
+
+class IsoTpChannel:
+    """ISO-TP on fixed ids, driven by the cycle.
+
+    :param endpoint: the CAN endpoint frames are sent on.
+    :param rxid: id of the tester's requests (e.g. 0x7E1).
+    :param txid: id of our responses (e.g. 0x7E9).
+    :param params: can-isotp parameters (``stmin``, ``blocksize``, ``tx_padding``, ...).
+    """
+
+    def __init__(
+        self, endpoint: CanEndpoint, rxid: int, txid: int, params: dict[str, Any] | None = None
+    ) -> None:
+        """Build the transport logic."""
+        self.endpoint = endpoint
+        self.rxid = rxid
+        self._inbox: collections.deque[isotp.CanMessage] = collections.deque(maxlen=256)
+        self.errors = 0
+        address = isotp.Address(isotp.AddressingMode.Normal_11bits, rxid=rxid, txid=txid)
+        self.layer = isotp.TransportLayerLogic(
+            rxfn=self._rx,
+            txfn=self._tx,
+            address=address,
+            error_handler=self._error,
+            params={"blocking_send": False, "tx_padding": 0x00, **(params or {})},
+        )
+
+    def _rx(self, timeout: float) -> isotp.CanMessage | None:
+        return self._inbox.popleft() if self._inbox else None
+
+    def _tx(self, msg: isotp.CanMessage) -> None:
+        self.endpoint.send(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+
+    def _error(self, exc: Exception) -> None:
+        self.errors += 1
+
+    def feed(self, msg: can.Message) -> None:
+        """Hand over one received frame of our receive id."""
+        self._inbox.append(
+            isotp.CanMessage(
+                arbitration_id=msg.arbitration_id,
+                data=bytes(msg.data),
+                dlc=msg.dlc,
+                extended_id=msg.is_extended_id,
+            )
+        )
+
+    def process(self) -> list[bytes]:
+        """Run the ISO-TP state machines; return the complete payloads received."""
+        while True:
+            self.layer.process()
+            if not self._inbox:
+                break
+        out = []
+        while self.layer.available():
+            payload = self.layer.recv()
+            if payload is not None:
+                out.append(bytes(payload))
+        return out
+
+    def send(self, payload: bytes) -> None:
+        """Queue one payload (sent over the next ``process`` calls)."""
+        self.layer.send(payload)
+        self.layer.process(do_rx=False)

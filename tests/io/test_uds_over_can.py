@@ -1,0 +1,123 @@
+"""udsoncan's real client over can-isotp against the running server (python-can virtual bus)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import uuid
+from typing import Any
+
+import can
+import isotp
+import pytest
+import udsoncan
+import zmq
+from udsoncan.client import Client
+from udsoncan.connections import PythonIsoTpConnection
+from udsoncan.exceptions import NegativeResponseException
+
+from bench_server.app import run_server
+from bench_server.config import load_config
+from bench_server.config.plant import load_bench_params
+
+MASK = 0x5A3C96E1
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def client_session(channel: str, control: str, results: dict[str, Any]) -> None:
+    bus = can.Bus(interface="virtual", channel=channel)
+    notifier = can.Notifier(bus, [])
+    address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=0x7E1, rxid=0x7E9)
+    params = {"blocking_send": True, "stmin": 0, "blocksize": 4}
+    stack = isotp.NotifierBasedCanStack(bus, notifier, address=address, params=params)
+    cfg = dict(udsoncan.configs.default_client_config)
+    cfg["p2_timeout"] = 2.0
+    cfg["p2_star_timeout"] = 8.0
+    cfg["data_identifiers"] = {
+        0xF190: udsoncan.AsciiCodec(17),
+        0xF18C: udsoncan.AsciiCodec(13),
+        0x0102: ">HHHHHH",
+        0x0101: ">ii",
+        0x1234: ">H",  # unknown to the server: must answer 0x31
+    }
+    cfg["input_output"] = {0x0201 + k: ">H" for k in range(6)}
+    cfg["security_algo"] = lambda level, seed, params: (
+        int.from_bytes(seed, "big") ^ MASK
+    ).to_bytes(4, "big")
+    try:
+        with Client(PythonIsoTpConnection(stack), config=cfg) as client:
+            results["vin"] = client.read_data_by_identifier(0xF190).service_data.values[0xF190]
+            speeds = client.read_data_by_identifier(0x0101).service_data.values[0x0101]
+            results["w_out_mrad_s"] = speeds[1]
+            try:
+                client.read_data_by_identifier(0x1234)
+            except NegativeResponseException as err:
+                results["nrc_unknown_did"] = err.response.code
+            try:
+                client.io_control(0x0206, control_param=3, values=[8000])
+            except NegativeResponseException as err:
+                results["nrc_io_default"] = err.response.code
+            client.change_session(3)
+            client.unlock_security_access(1)
+            resp = client.io_control(0x0201, control_param=3, values=[3000])  # B08 at 3 bar
+            results["io_echo"] = resp.get_payload()
+            client.io_control(0x0201, control_param=0)  # return control to the ECU
+            resp = client.start_routine(0x0201, data=bytes((3, 4, 0, 250)))  # 3 -> 4, tau 250
+            results["routine"] = resp.get_payload()
+            results["pressures"] = client.read_data_by_identifier(0x0102).service_data.values[
+                0x0102
+            ]
+            client.tester_present()
+            dtcs = client.get_dtc_by_status_mask(0x08)
+            results["dtc_count"] = len(dtcs.service_data.dtcs)
+            client.clear_dtc(0xFFFFFF)
+            client.ecu_reset(1)
+            results["ok"] = True
+    except Exception as err:  # reported by the test
+        results["error"] = f"{type(err).__name__}: {err}"
+    finally:
+        notifier.stop()
+        bus.shutdown()
+        req = zmq.Context.instance().socket(zmq.REQ)
+        req.setsockopt(zmq.LINGER, 0)
+        req.setsockopt(zmq.RCVTIMEO, 5000)
+        req.connect(control)
+        req.send_json({"cmd": "stop"})
+        req.recv_json()
+        req.close(0)
+
+
+def test_udsoncan_client_over_isotp(tmp_path) -> None:
+    channel = f"uds-{uuid.uuid4().hex}"
+    control = f"tcp://127.0.0.1:{free_port()}"
+    cfg = load_config(
+        None,
+        {
+            "can.channel": (channel, "test"),
+            "control.endpoint": (control, "test"),
+            "telemetry.enabled": (False, "test"),
+        },
+    )
+    params = load_bench_params(cfg)
+    results: dict[str, Any] = {}
+    thread = threading.Timer(1.0, client_session, args=(channel, control, results))
+    thread.start()
+    result = run_server(cfg, params, str(tmp_path / "t.bstl"), 60.0)
+    thread.join(30)
+    assert result.exit_code == 0, result.error
+    assert results.get("ok"), results.get("error")
+    assert results["vin"] == "WDD2050001A000001"  # multi-frame response with flow control
+    assert results["w_out_mrad_s"] == pytest.approx(100_000, rel=0.02)
+    assert results["nrc_unknown_did"] == 0x31
+    assert results["nrc_io_default"] == 0x7F
+    assert results["io_echo"][:4] == b"\x6f\x02\x01\x03"
+    routine = results["routine"]
+    assert routine[:4] == b"\x71\x01\x02\x01"
+    assert routine[4] == 0  # synchronised
+    assert 300 < int.from_bytes(routine[5:7], "big") < 700
+    assert results["dtc_count"] >= 0
