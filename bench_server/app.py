@@ -25,6 +25,7 @@ from bench_server.core.errors import ConfigError, PlantDivergedError
 from bench_server.ecu.tcu import Tcu, TcuCommand, TcuParams
 from bench_server.ecu.uds.server import UdsParams, UdsServer
 from bench_server.io.can_endpoint import CanEndpoint, IsoTpChannel
+from bench_server.io.can_matrix import CanMatrix, MatrixError
 from bench_server.io.control import (
     ControlServer,
     InjectFault,
@@ -60,6 +61,7 @@ class BenchServer:
     plant: Any
     publisher: Publisher | None = None
     can: CanEndpoint | None = None
+    matrix: CanMatrix | None = None
     inputs: PlantInputs = field(init=False)
     tcu: Tcu = field(init=False)
     uds: UdsServer = field(init=False)
@@ -109,7 +111,8 @@ class BenchServer:
                 {"stmin": u.stmin_ms, "blocksize": u.blocksize},
             )
         # the manual command source until CAN command frames arrive (no timeout before them)
-        self.tcu.command = TcuCommand(self._gear_pressures(st.gear), st.pump_on)
+        self.tcu.manual(TcuCommand(self._gear_pressures(st.gear), st.pump_on))
+        self._w_int = tr.shaft_names.index(tc.intermediate_shaft)
         self.inputs = PlantInputs(
             (0.0,) * len(tr.element_names),
             st.pump_on,
@@ -133,10 +136,12 @@ class BenchServer:
         self, pressures: tuple[float, ...] | None = None, pump: bool | None = None
     ) -> None:
         cur = self.tcu.command or TcuCommand((0.0,) * len(self.params.train.element_names))
-        self.tcu.command = TcuCommand(
-            pressures if pressures is not None else cur.pressure_bar,
-            cur.pump_enable if pump is None else pump,
-            cur.eol_mode,
+        self.tcu.manual(
+            TcuCommand(
+                pressures if pressures is not None else cur.pressure_bar,
+                cur.pump_enable if pump is None else pump,
+                cur.eol_mode,
+            )
         )
 
     async def handle(self, req: Request) -> dict[str, Any]:
@@ -220,6 +225,9 @@ class BenchServer:
             "telemetry_sent": self.publisher.sent if self.publisher else 0,
             "telemetry_drops": self.publisher.drops if self.publisher else 0,
             "inputs": {
+                "pressure_command_bar": dict(
+                    zip(self.params.train.element_names, self.tcu.commanded_bar(), strict=True)
+                ),
                 "valve_command_ma": dict(
                     zip(self.params.train.element_names, self.inputs.valve_command_ma, strict=True)
                 ),
@@ -237,7 +245,11 @@ class BenchServer:
             },
             "can": None
             if self.can is None
-            else {**vars(self.can.counters), "unknown_frames": self.unknown_frames},
+            else {
+                **vars(self.can.counters),
+                "unknown_frames": self.unknown_frames,
+                "matrix": vars(self.matrix.counters) if self.matrix else None,
+            },
             "w_in_rad_s": out.w_in_rad_s if out else 0.0,
             "w_out_rad_s": out.w_out_rad_s if out else 0.0,
         }
@@ -258,9 +270,15 @@ class BenchServer:
         if self.can is not None and iso is not None:
             if self.can.failure is not None:
                 raise RuntimeError(self.can.failure)
+            mx = self.matrix
+            rx_ids = mx.rx_ids if mx is not None else frozenset()
             for msg in self.can.drain():
-                if msg.arbitration_id == iso.rxid and not msg.is_extended_id:
+                if msg.is_extended_id:
+                    self.unknown_frames += 1
+                elif msg.arbitration_id == iso.rxid:
                     iso.feed(msg)
+                elif msg.arbitration_id in rx_ids and mx is not None:
+                    mx.receive(msg, t)
                 else:
                     self.unknown_frames += 1
             for payload in iso.process():
@@ -269,13 +287,27 @@ class BenchServer:
         for resp in self.uds.poll(t, self.last):
             if iso is not None:
                 iso.send(resp)
-        valves, pump = self.tcu.step(t, None, self.last)
+        command = None
+        if self.matrix is not None:
+            values = self.matrix.command(t)
+            if values is not None:
+                names = self.params.train.element_names
+                command = TcuCommand(
+                    tuple(values[f"pressure_bar.{n}"] for n in names),
+                    bool(values.get("pump_enable", 1.0)),
+                    int(values.get("eol_mode", 1.0)),
+                )
+        valves, pump = self.tcu.step(t, command, self.last)
         self.inputs = replace(self.inputs, valve_command_ma=valves, pump_on=pump)
         if not self.paused:
             out = self.plant.step(self.inputs)
             if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
                 raise PlantDivergedError(f"plant state not finite in cycle {k}")
             self.last = out
+        if self.matrix is not None and self.can is not None:
+            status = self.tcu.status(self._w_int, int(self.uds.session))
+            for fid, payload in self.matrix.due(t, status.__getitem__):
+                self.can.send(fid, payload)
         if iso is not None:
             iso.process()
         self.t_s = t + self.params.cycle_s
@@ -343,6 +375,44 @@ async def _cancel_all(tasks: list[asyncio.Task[None]], grace_s: float) -> None:
             print(f"bench-server: task {t.get_name()} failed: {t.exception()}", file=sys.stderr)
 
 
+#: TCU value names the matrix may map (per element where marked)
+RX_NAMES = ("pressure_bar.*", "pump_enable", "eol_mode")
+TX_NAMES = (
+    "w_in_rpm", "w_out_rpm", "w_int_rpm", "gear", "pump", "command_timeout", "eol_mode",
+    "session", "dtc_count", "pressure_bar.*", "state.*",
+)  # fmt: skip
+
+
+def build_matrix(cfg: BenchConfig, params: BenchParams, config_path: str | None) -> CanMatrix:
+    """Load the DBC and check the signal mapping against the TCU's value names.
+
+    :raises ConfigError: naming the field (``can.matrix.rx.<name>``, ...) and the reason.
+    """
+    mc = cfg.can.matrix
+    names = params.train.element_names
+    if mc.dbc_file is None:
+        path = Path(__file__).parent / "config" / "data" / "tcu_eol.dbc"
+    else:
+        base = Path(config_path).parent if config_path else Path.cwd()
+        path = base / mc.dbc_file
+    for side, mapping, allowed in (("rx", mc.rx, RX_NAMES), ("tx", mc.tx, TX_NAMES)):
+        for name in mapping:
+            stem, _, el = name.partition(".")
+            ok = name in allowed or (f"{stem}.*" in allowed and el in names)
+            if not ok:
+                raise ConfigError("configuration", f"can.matrix.{side}.{name}", "unknown TCU value")
+    for n in names:
+        if f"pressure_bar.{n}" not in mc.rx:
+            raise ConfigError("configuration", f"can.matrix.rx.pressure_bar.{n}", "missing")
+    try:
+        return CanMatrix(
+            path, mc.rx, mc.tx, mc.counter_signal, mc.checksum_signal,
+            mc.checksum != "none", mc.timeout_cycles,
+        )  # fmt: skip
+    except MatrixError as err:
+        raise ConfigError(str(path), "can.matrix", str(err)) from err
+
+
 def _bind(field: str, endpoint: str, make: Any) -> Any:
     try:
         return make(endpoint)
@@ -361,6 +431,7 @@ class RunResult:
 
 
 async def _serve(
+    config_path: str | None,
     cfg: BenchConfig,
     params: BenchParams,
     plant: Any,
@@ -418,7 +489,8 @@ async def _serve(
             ) from err
     closers: list[Any] = [can_ep.close] if can_ep is not None else []
     try:
-        server = BenchServer(cfg, params, plant, can=can_ep)
+        matrix = build_matrix(cfg, params, config_path) if can_ep is not None else None
+        server = BenchServer(cfg, params, plant, can=can_ep, matrix=matrix)
     except BaseException:
         for close in closers:
             close()
@@ -496,6 +568,7 @@ def run_server(
     duration_s: float,
     report: Any = None,
     plant: Any = None,
+    config_path: str | None = None,
 ) -> RunResult:
     """Run the server until stopped (signal, control ``stop``, duration) or a failure.
 
@@ -517,7 +590,9 @@ def run_server(
         FastBench(params).step(PlantInputs((0.0,) * len(params.elements)))
     with asyncio.Runner(loop_factory=loop_factory) as runner:
         result = runner.run(
-            _serve(cfg, params, plant, timing_log, duration_s, report or (lambda _o: None))
+            _serve(
+                config_path, cfg, params, plant, timing_log, duration_s, report or (lambda _o: None)
+            )
         )
     if timing_log is None:
         return result

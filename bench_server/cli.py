@@ -260,7 +260,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             state = "yes" if rep.get("effective") else "no "
             print(f"bench-server:   {name:<16} {state} {rep.get('detail', '')}", file=sys.stderr)
 
-    result = run_server(cfg, params, log, duration, report)
+    result = run_server(cfg, params, log, duration, report, config_path=args.config)
     s = result.summary
     lat = s["latency"]
 

@@ -118,6 +118,59 @@ class StartConfig(_Model):
         return self
 
 
+ELEMENTS = ("B08", "B05", "B06", "K81", "K38", "K27")
+
+
+def _default_rx() -> dict[str, str]:
+    msg = {"B08": "EOL_Cmd_A", "B05": "EOL_Cmd_A", "B06": "EOL_Cmd_A"}
+    out = {f"pressure_bar.{e}": f"{msg.get(e, 'EOL_Cmd_B')}.PCmd_{e}" for e in ELEMENTS}
+    return out | {"pump_enable": "EOL_Cmd_B.PumpEnable", "eol_mode": "EOL_Cmd_A.EolModeReq"}
+
+
+def _default_tx() -> dict[str, str]:
+    out = {
+        "w_in_rpm": "TCU_Speeds.W_In",
+        "w_out_rpm": "TCU_Speeds.W_Out",
+        "w_int_rpm": "TCU_Speeds.W_Int",
+        "gear": "TCU_Speeds.Gear",
+        "pump": "TCU_Pressures_A.Pump",
+        "command_timeout": "TCU_Pressures_B.CmdTimeout",
+        "eol_mode": "TCU_Status.EolMode",
+        "session": "TCU_Status.Session",
+        "dtc_count": "TCU_Status.DtcCount",
+    }
+    for e in ELEMENTS:
+        msg = "TCU_Pressures_A" if e in ("B08", "B05", "B06") else "TCU_Pressures_B"
+        out[f"pressure_bar.{e}"] = f"{msg}.P_{e}"
+        out[f"state.{e}"] = f"{msg}.St_{e}"
+    return out
+
+
+class CanMatrixConfig(_Model):
+    """DBC and the mapping DBC signal <-> TCU value (swap in your own DBC here)."""
+
+    dbc_file: str | None = Field(
+        None, description="DBC, relative to the config file; default: built-in tcu_eol.dbc"
+    )
+    rx: dict[str, str] = Field(
+        default_factory=_default_rx,
+        description="TCU input -> 'Message.Signal' (pressure_bar.<element>, pump_enable, eol_mode)",
+    )
+    tx: dict[str, str] = Field(
+        default_factory=_default_tx,
+        description="TCU output -> 'Message.Signal' (w_in_rpm, w_out_rpm, w_int_rpm, gear, "
+        "pressure_bar.<e>, state.<e>, pump, command_timeout, eol_mode, session, dtc_count)",
+    )
+    counter_signal: str = Field("Alive", description="alive-counter signal of protected messages")
+    checksum_signal: str = Field("Checksum", description="checksum signal of protected messages")
+    checksum: Literal["crc8_sae_j1850", "none"] = Field(
+        "crc8_sae_j1850", description="checksum algorithm"
+    )
+    timeout_cycles: float = Field(
+        3.0, gt=0.0, description="a command message is stale after this many cycle times"
+    )
+
+
 class CanConfig(_Model):
     """The CAN bus of the TCU (python-can: interface and channel passed unchanged)."""
 
@@ -127,6 +180,7 @@ class CanConfig(_Model):
     )
     channel: str = Field("vcan0", description="python-can channel, e.g. vcan0")
     rx_queue_frames: int = Field(4096, ge=16, le=1_000_000, description="receive queue bound")
+    matrix: CanMatrixConfig = Field(CanMatrixConfig(), description="DBC and signal mapping")
 
 
 class UdsConfig(_Model):
@@ -153,3 +207,4 @@ class TcuConfig(_Model):
     fault_time_s: float = Field(0.5, gt=0.0, description="debounce of the DTCs")
     vin: str = Field("WDD2050001A000001", min_length=17, max_length=17, description="VIN (F190)")
     serial: str = Field("TCU725-000001", min_length=1, max_length=32, description="serial (F18C)")
+    intermediate_shaft: str = Field("W3", description="shaft of the third speed sensor")

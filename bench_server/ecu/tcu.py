@@ -126,6 +126,34 @@ class Tcu:
         pump = self.command.pump_enable if self.command is not None and not self.timed_out else True
         return tuple(self.current_ma(v) for v in cmd), pump
 
+    def status(self, intermediate_shaft: int, session: int) -> dict[str, float]:
+        """Values of the status frames (names of the ``[can.matrix] tx`` mapping)."""
+        out = self.last_plant
+        rpm = 60.0 / (2.0 * 3.141592653589793)
+        gear = self.gear
+        vals: dict[str, float] = {
+            "w_in_rpm": out.w_in_rad_s * rpm if out else 0.0,
+            "w_out_rpm": out.w_out_rad_s * rpm if out else 0.0,
+            "w_int_rpm": out.shaft_speeds_rad_s[intermediate_shaft] * rpm if out else 0.0,
+            "gear": 10.0 if gear == "R" else (15.0 if gear == GEAR_UNKNOWN else float(gear)),
+            "pump": float(self.command.pump_enable if self.command else True),
+            "command_timeout": float(self.timed_out),
+            "eol_mode": float(self.command.eol_mode if self.command else 0),
+            "session": float(session),
+            "dtc_count": float(len(self.dtcs.matching(0x08))),
+        }
+        states = out.actuator_states if out else ("S1",) * len(self.p.elements)
+        for k, name in enumerate(self.p.elements):
+            vals[f"pressure_bar.{name}"] = out.pressures_bar[k] if out else 0.0
+            vals[f"state.{name}"] = float(int(states[k][1]))
+        return vals
+
+    def manual(self, command: TcuCommand) -> None:
+        """Set the command from the control socket (manual mode: no timeout until CAN)."""
+        self.command = command
+        self.last_valid_s = None
+        self.timed_out = False
+
     def _diagnose(self, t_s: float, cmd: tuple[float, ...], out: PlantOutputs) -> None:
         p = self.p
         applied = {n for n, v in zip(p.elements, cmd, strict=True) if v >= p.engage_pressure_bar}
