@@ -37,6 +37,7 @@ from bench_server.io.control import (
     Status,
     Stop,
 )
+from bench_server.io.socketcand import SocketcandServer
 from bench_server.io.telemetry import Publisher
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs, PlantOutputs
@@ -62,6 +63,7 @@ class BenchServer:
     publisher: Publisher | None = None
     can: CanEndpoint | None = None
     matrix: CanMatrix | None = None
+    bridge: SocketcandServer | None = None
     inputs: PlantInputs = field(init=False)
     tcu: Tcu = field(init=False)
     uds: UdsServer = field(init=False)
@@ -249,6 +251,7 @@ class BenchServer:
                 **vars(self.can.counters),
                 "unknown_frames": self.unknown_frames,
                 "matrix": vars(self.matrix.counters) if self.matrix else None,
+                "socketcand": self.bridge.status() if self.bridge else None,
             },
             "w_in_rad_s": out.w_in_rad_s if out else 0.0,
             "w_out_rad_s": out.w_out_rad_s if out else 0.0,
@@ -497,6 +500,7 @@ async def _serve(
         raise
     loop = asyncio.get_running_loop()
     tasks: list[asyncio.Task[None]] = []
+    async_closers: list[Any] = []
     error: str | None = None
     runner = CycleRunner(
         schedule,
@@ -528,6 +532,22 @@ async def _serve(
             options["control"] = {"effective": True, "detail": control.endpoint}
         if can_ep is not None:
             can_ep.start(loop)
+            if cfg.socketcand.enabled:
+                try:
+                    bridge = SocketcandServer(
+                        cfg.can.interface, cfg.can.channel, cfg.socketcand.host, cfg.socketcand.port
+                    )
+                    await bridge.start()
+                except OSError as err:
+                    raise ConfigError(
+                        "configuration", "socketcand.port", f"cannot listen: {err}"
+                    ) from err
+                async_closers.append(bridge.close)
+                server.bridge = bridge
+                options["socketcand"] = {
+                    "effective": True,
+                    "detail": f"tcp://{cfg.socketcand.host}:{bridge.port} bus {cfg.can.channel}",
+                }
             options["can"] = {
                 "effective": True,
                 "detail": f"{cfg.can.interface}:{cfg.can.channel}, UDS "
@@ -545,6 +565,8 @@ async def _serve(
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         await _cancel_all(tasks, grace_s=2.0)
+        for aclose in reversed(async_closers):
+            await aclose()
         for close in reversed(closers):
             close()
         if timer is not None:

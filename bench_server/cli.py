@@ -47,6 +47,9 @@ RUN_OPTIONS: tuple[tuple[str, str, str], ...] = (
     ("--loop", "loop", "runtime.realtime.event_loop"),
     ("--telemetry", "telemetry", "telemetry.endpoint"),
     ("--control", "control", "control.endpoint"),
+    ("--socketcand-port", "socketcand_port", "socketcand.port"),
+    ("--can-interface", "can_interface", "can.interface"),
+    ("--can-channel", "can_channel", "can.channel"),
 )
 
 #: friction set-up options: (flag, dotted config field, help)
@@ -353,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--loop", choices=["uvloop", "asyncio"], help="event loop")
     run.add_argument("--telemetry", metavar="ENDPOINT", help="ZeroMQ PUB bind address")
     run.add_argument("--control", metavar="ENDPOINT", help="ZeroMQ REP bind address")
+    run.add_argument("--socketcand-port", type=int, metavar="PORT", help="socketcand TCP port")
+    run.add_argument("--can-interface", metavar="NAME", help="python-can interface")
+    run.add_argument("--can-channel", metavar="NAME", help="python-can channel, e.g. vcan0")
     run.set_defaults(func=_cmd_run)
 
     tr = sub.add_parser("timing-report", help="statistics and figures of a timing log")

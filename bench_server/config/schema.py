@@ -18,6 +18,7 @@ from bench_server.config.server import (
     CanConfig,
     ControlConfig,
     RuntimeConfig,
+    SocketcandConfig,
     StartConfig,
     TcuConfig,
     TelemetryConfig,
@@ -197,6 +198,7 @@ class BenchConfig(_Model):
     control: ControlConfig = Field(ControlConfig(), description="ZeroMQ control")
     start: StartConfig = Field(StartConfig(), description="plant inputs at start-up")
     can: CanConfig = Field(CanConfig(), description="CAN bus of the TCU")
+    socketcand: SocketcandConfig = Field(SocketcandConfig(), description="CAN over TCP")
     uds: UdsConfig = Field(UdsConfig(), description="UDS diagnostics")
     tcu: TcuConfig = Field(TcuConfig(), description="TCU calibration and identification")
 

@@ -208,3 +208,11 @@ class TcuConfig(_Model):
     vin: str = Field("WDD2050001A000001", min_length=17, max_length=17, description="VIN (F190)")
     serial: str = Field("TCU725-000001", min_length=1, max_length=32, description="serial (F18C)")
     intermediate_shaft: str = Field("W3", description="shaft of the third speed sensor")
+
+
+class SocketcandConfig(_Model):
+    """socketcand-protocol bridge (TCP, raw mode, no UDP beacon)."""
+
+    enabled: bool = Field(True, description="serve the CAN bus over the socketcand protocol")
+    host: str = Field("127.0.0.1", description="bind address (loopback)")
+    port: int = Field(29536, ge=0, le=65535, description="TCP port; 0 = any free port")

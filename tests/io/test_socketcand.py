@@ -1,0 +1,101 @@
+"""The socketcand bridge, driven by python-can's own socketcand client in another process."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+CLIENT = r"""
+import json, sys, time, can, isotp, udsoncan
+from udsoncan.client import Client
+from udsoncan.connections import PythonIsoTpConnection
+port = int(sys.argv[1])
+bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0")
+out = {"ids": []}
+t_end = time.monotonic() + 0.5
+while time.monotonic() < t_end:
+    m = bus.recv(0.1)
+    if m is not None:
+        out["ids"].append(m.arbitration_id)
+notifier = can.Notifier(bus, [])
+addr = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=0x7E1, rxid=0x7E9)
+stack = isotp.NotifierBasedCanStack(bus, notifier, address=addr, params={"blocking_send": True})
+cfg = dict(udsoncan.configs.default_client_config)
+cfg["data_identifiers"] = {0xF190: udsoncan.AsciiCodec(17)}
+cfg["p2_timeout"] = 2.0
+with Client(PythonIsoTpConnection(stack), config=cfg) as client:
+    out["vin"] = client.read_data_by_identifier(0xF190).service_data.values[0xF190]
+notifier.stop()
+bus.shutdown()
+print(json.dumps(out))
+"""
+
+
+def test_python_can_socketcand_client_reaches_the_bench(tmp_path: Path) -> None:
+    port = free_port()
+    server = subprocess.Popen(
+        [sys.executable, "-m", "bench_server", "run", "--timing-log", str(tmp_path / "t.bstl"),
+         "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
+         "--socketcand-port", str(port)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert server.stderr is not None
+        for _ in range(200):
+            line = server.stderr.readline()
+            if "socketcand" in line:
+                break
+        client = subprocess.run(
+            [sys.executable, "-c", CLIENT, str(port)], capture_output=True, text=True, timeout=60
+        )
+        assert client.returncode == 0, client.stderr
+        out = json.loads(client.stdout)
+        assert out["vin"] == "WDD2050001A000001"  # multi-frame UDS over TCP
+        assert {0x181, 0x182, 0x183} <= set(out["ids"])  # the cyclic status frames
+    finally:
+        server.terminate()
+        server.wait(30)
+    assert server.returncode == 0
+
+
+def test_malformed_commands_get_errors_and_the_connection_stays(tmp_path: Path) -> None:
+    port = free_port()
+    server = subprocess.Popen(
+        [sys.executable, "-m", "bench_server", "run", "--timing-log", str(tmp_path / "t.bstl"),
+         "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
+         "--socketcand-port", str(port)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert server.stderr is not None
+        for _ in range(200):
+            if "socketcand" in server.stderr.readline():
+                break
+        with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+            assert s.recv(64) == b"< hi >"
+            s.sendall(b"< open can9 >")
+            assert s.recv(64).startswith(b"< error")
+            s.sendall(b"< open vcan0 >")
+            assert s.recv(64) == b"< ok >"
+            s.sendall(b"< rawmode >")
+            assert s.recv(64) == b"< ok >"
+            s.sendall(b"< send 7E1 9 1 2 3 >< send zz 1 0 >< bogus >")
+            time.sleep(0.3)
+            data = s.recv(65536)
+            assert data.count(b"< error") >= 3
+            assert b"< frame 181 " in data  # still served
+    finally:
+        server.terminate()
+        server.wait(30)
+    assert server.returncode == 0
