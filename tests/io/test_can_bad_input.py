@@ -1,0 +1,221 @@
+"""Bad input on CAN: random frames and UDS payloads, malformed ISO-TP, a burst, a dead listener."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench_server.app import BenchServer, build_matrix, run_server
+from bench_server.config import load_config
+from bench_server.config.plant import load_bench_params
+from bench_server.ecu.tcu import Tcu
+from bench_server.ecu.uds.server import UdsServer
+from bench_server.io.can_endpoint import CanEndpoint
+from bench_server.plant.kernel import FastBench
+
+CFG = load_config()
+PARAMS = load_bench_params(CFG)
+
+
+def server_on(channel: str) -> tuple[BenchServer, CanEndpoint, can.BusABC]:
+    ep = CanEndpoint("virtual", channel)
+    ep.start()
+    srv = BenchServer(
+        CFG, PARAMS, FastBench(PARAMS), can=ep, matrix=build_matrix(CFG, PARAMS, None)
+    )
+    tester = can.Bus(interface="virtual", channel=channel)
+    return srv, ep, tester
+
+
+def run_cycles(srv: BenchServer, n: int, start: int = 0) -> None:
+    for k in range(start, start + n):
+        srv.cycle(k)
+        time.sleep(0.0002)  # let the notifier thread deliver
+
+
+def ask_tester_present(srv: BenchServer, tester: can.BusABC, k0: int) -> bytes | None:
+    tester.send(
+        can.Message(
+            arbitration_id=0x7E1, data=b"\x02\x3e\x00\x00\x00\x00\x00\x00", is_extended_id=False
+        )
+    )
+    for k in range(k0, k0 + 50):
+        srv.cycle(k)
+        msg = tester.recv(0.002)
+        while msg is not None:
+            if msg.arbitration_id == 0x7E9:
+                return bytes(msg.data)
+            msg = tester.recv(0.0)
+    return None
+
+
+frames = st.lists(
+    st.tuples(
+        st.sampled_from([0x7E1, 0x201, 0x202, 0x181, 0x123, 0x7DF]) | st.integers(0, 0x7FF),
+        st.binary(min_size=0, max_size=8),
+    ),
+    max_size=40,
+)
+
+
+_SHARED: dict[str, object] = {}
+
+
+def shared() -> tuple[BenchServer, CanEndpoint, can.BusABC]:
+    """One server for all examples: state carried between examples is more adversarial."""
+    if not _SHARED:
+        srv, ep, tester = server_on(f"fuzz-{uuid.uuid4().hex}")
+        _SHARED.update(srv=srv, ep=ep, tester=tester, k=0)
+    return _SHARED["srv"], _SHARED["ep"], _SHARED["tester"]  # type: ignore[return-value]
+
+
+@settings(max_examples=60, deadline=None)
+@given(batch=frames)
+def test_random_frames_never_escape_and_uds_keeps_answering(batch: list[tuple[int, bytes]]) -> None:
+    srv, _ep, tester = shared()
+    k = int(_SHARED["k"])  # type: ignore[call-overload]
+    for fid, data in batch:
+        tester.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    run_cycles(srv, 10, k)
+    assert srv.isotp is not None
+    srv.isotp.layer.reset()  # a random first frame may have opened a long reception
+    while tester.recv(0.0) is not None:
+        pass
+    reply = ask_tester_present(srv, tester, k + 10)
+    _SHARED["k"] = k + 60
+    assert reply is not None
+    assert reply[:3] in (b"\x02\x7e\x00", b"\x03\x7f\x3e")  # answered (0x22 while a routine runs)
+
+
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(min_size=0, max_size=64), session=st.sampled_from([0x01, 0x03]))
+def test_random_uds_payloads_get_a_well_formed_answer(payload: bytes, session: int) -> None:
+    srv, _ep, _tester = shared()
+    uds = UdsServer(Tcu(srv.tcu.p))
+    uds.request(bytes((0x10, session)), 0.0)
+    out = uds.request(payload, 0.0)
+    assert len(out) <= 1
+    if out:
+        r = out[0]
+        assert r[0] == 0x7F or r[0] == payload[0] + 0x40
+        if r[0] == 0x7F:
+            assert len(r) == 3
+            assert r[1] == payload[0]
+    assert uds.request(b"\x3e\x00", 0.0) in ([b"\x7e\x00"], [b"\x7f\x3e\x22"])
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"\x21\x01\x02\x03\x04\x05\x06\x07",  # consecutive frame without a first frame
+        b"\x10\x00\x22\xf1\x90\x00\x00\x00",  # first frame announcing length 0
+        b"\x30\x00\x00\x00\x00\x00\x00\x00",  # a flow control nobody asked for
+        b"\xf5\x01",  # PCI type 0xF
+        b"",  # empty frame
+        b"\x09\x22\xf1\x90",  # single frame longer than its data
+    ],
+)
+def test_malformed_isotp_is_ignored(data: bytes) -> None:
+    srv, ep, tester = server_on(f"isotp-{uuid.uuid4().hex}")
+    try:
+        tester.send(can.Message(arbitration_id=0x7E1, data=data, is_extended_id=False))
+        run_cycles(srv, 10)
+        assert srv.isotp is not None
+        srv.isotp.layer.reset()
+        assert ask_tester_present(srv, tester, 10) is not None
+    finally:
+        tester.shutdown()
+        ep.close()
+
+
+def test_a_failing_listener_stops_the_server(tmp_path) -> None:
+    channel = f"dead-{uuid.uuid4().hex}"
+    off = {"telemetry.enabled": (False, "t"), "control.enabled": (False, "t")}
+    cfg = load_config(
+        None, {"can.channel": (channel, "t"), "socketcand.enabled": (False, "t"), **off}
+    )
+
+    class Dying(FastBench):
+        def step(self, inputs):
+            out = super().step(inputs)
+            if self.t[0] > 0.2:
+                ep = track["server_ep"]
+                ep._notifier.listeners[0].on_error(OSError(100, "Network is down"))
+            return out
+
+    track: dict = {}
+    orig = BenchServer.__post_init__
+
+    def spy(self: BenchServer) -> None:
+        orig(self)
+        track["server_ep"] = self.can
+
+    BenchServer.__post_init__ = spy  # type: ignore[method-assign]
+    try:
+        result = run_server(cfg, PARAMS, str(tmp_path / "t.bstl"), 5.0, plant=Dying(PARAMS))
+    finally:
+        BenchServer.__post_init__ = orig  # type: ignore[method-assign]
+    assert result.exit_code == 1
+    assert "Network is down" in (result.error or "")
+    assert result.summary["cycles"] < 1000
+
+
+def test_burst_of_10000_frames_per_second(tmp_path) -> None:
+    channel = f"burst-{uuid.uuid4().hex}"
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    control = f"tcp://127.0.0.1:{port}"
+    cfg = load_config(None, {"can.channel": (channel, "t"), "telemetry.enabled": (False, "t"),
+                             "control.endpoint": (control, "t"), "socketcand.enabled": (False, "t"),
+                             "can.rx_queue_frames": (64, "t")})  # fmt: skip
+    status: dict = {}
+
+    def flood() -> None:
+        import zmq
+
+        time.sleep(1.0)
+        bus = can.Bus(interface="virtual", channel=channel)
+        t0 = time.monotonic()
+        for i in range(10_000):
+            bus.send(
+                can.Message(arbitration_id=0x123, data=i.to_bytes(4, "big"), is_extended_id=False)
+            )
+            if i % 100 == 99:  # 100 frames every 10 ms: 10 000 frames in 1 s
+                time.sleep(max(0.0, t0 + (i + 1) / 10_000 - time.monotonic()))
+        time.sleep(0.2)
+        bus.shutdown()
+        req = zmq.Context.instance().socket(zmq.REQ)
+        req.setsockopt(zmq.LINGER, 0)
+        req.setsockopt(zmq.RCVTIMEO, 5000)
+        req.connect(control)
+        req.send_json({"cmd": "status"})
+        status.update(req.recv_json()["result"])
+        req.send_json({"cmd": "stop"})
+        req.recv_json()
+        req.close(0)
+
+    t = threading.Thread(target=flood)
+    t.start()
+    result = run_server(cfg, PARAMS, str(tmp_path / "t.bstl"), 30.0)
+    t.join(30)
+    assert result.exit_code == 0, result.error
+    can_st = status["can"]
+    assert can_st["rx"] == 10_000  # every frame reached the endpoint
+    assert can_st["unknown_frames"] + can_st["rx_overflow"] == 10_000  # handled or dropped, counted
+    assert status["executed_cycles"] > 1000  # the cycle kept running through the burst
+
+
+def teardown_module() -> None:
+    if _SHARED:
+        _SHARED["tester"].shutdown()  # type: ignore[attr-defined]
+        _SHARED["ep"].close()  # type: ignore[attr-defined]
+        _SHARED.clear()
