@@ -99,3 +99,38 @@ def test_overlap_shift_routine_end_to_end(bench_params: BenchParams, tcu: Tcu) -
     r = loop.out.w_in_rad_s / loop.out.w_out_rad_s
     assert abs(r - float(bench_params.train.gears["4"].ratio)) < 1e-3
     assert uds.request(b"\x31\x03\x02\x01", loop.t) == [b"\x71\x03\x02\x01" + final[4:]]
+
+
+def test_plateau_routine_measures_the_return_spring(bench_params: BenchParams, tcu: Tcu) -> None:
+    uds = UdsServer(tcu)
+    loop = Loop(bench_params, tcu, gear="3")
+    cmd = gear_command(tcu, "3")
+    for _ in range(50):
+        loop.cycle(cmd)
+    unlock(uds, now=loop.t)
+    k27 = tcu.p.elements.index("K27")  # open in 3rd gear
+    assert uds.request(b"\x31\x01\x02\x02" + bytes((k27,)), loop.t) == [b"\x7f\x31\x78"]
+    responses: list[bytes] = []
+    for _ in range(4000):
+        responses += loop.cycle(cmd, uds)
+        if responses and responses[-1][0] == 0x71:
+            break
+    assert b"\x7f\x31\x78" in responses[:-1]  # at least one repeat: the routine takes > 2 s
+    status, apply_l, apply_s, rel_l, rel_s = struct.unpack(">BHhHh", responses[-1][4:])
+    act = bench_params.elements[k27].actuator
+    assert status == 0
+    # apply plateau between its foot and top, rising; release plateau lower, falling
+    assert (
+        act.p_rs_apply_bar - act.dp_rs_apply_bar - 0.05 < apply_l / 1000 < act.p_rs_apply_bar + 0.05
+    )
+    assert apply_s > 0
+    assert (
+        act.p_rs_release_bar - act.dp_rs_release_bar - 0.05
+        < rel_l / 1000
+        < act.p_rs_release_bar + 0.05
+    )
+    assert rel_s < 0
+    assert "K27" not in tcu.overrides  # control handed back
+    assert uds.request(b"\x31\x03\x02\x02", loop.t)[0][:4] == b"\x71\x03\x02\x02"
+    assert uds.request(b"\x31\x01\x02\x02\x09", loop.t) == [b"\x7f\x31\x31"]
+    assert uds.request(b"\x31\x01\x02\x02", loop.t) == [b"\x7f\x31\x13"]

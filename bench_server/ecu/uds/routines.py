@@ -104,3 +104,95 @@ class OverlapShiftRoutine:
             record = struct.pack(">BHH", 1, 0xFFFF, round(self.tau_s * 1000))
             return self.on_done(record)
         return None
+
+
+@dataclass
+class PlateauRoutine:
+    """**0x0202 return-spring plateau measurement** of one element (paper 2.1).
+
+    Option record: ``element index (1 byte)``.  The TCU ramps the element's pressure command
+    from 0 to ``top_bar`` at ``rate_bar_s``, holds, ramps back to 0 and waits ``settle_s``.
+    The apply plateau is where the measured pressure lags the rising command by more than
+    ``gap_bar`` *and* moves slower than half the ramp rate (the plunger strokes against the
+    return spring; a plain PT2 lag follows the ramp at its rate); the release plateau is the
+    same above the falling command.  Level = mean pressure, slope = least-squares slope.
+    Result: ``status (0 ok, 1 no plateau) | apply level mbar (u16) | apply slope mbar/s
+    (i16) | release level mbar (u16) | release slope mbar/s (i16)``.
+    """
+
+    tcu: Tcu
+    element: str
+    t0_s: float
+    top_bar: float = 3.0
+    rate_bar_s: float = 2.0
+    hold_s: float = 0.25
+    settle_s: float = 0.5
+    gap_bar: float = 0.3
+    floor_bar: float = 0.5
+    _prev: tuple[float, float] | None = None
+    up: list[tuple[float, float]] = field(default_factory=list)
+    down: list[tuple[float, float]] = field(default_factory=list)
+    on_done: Callable[[bytes], bytes] = field(default=lambda record: record)
+
+    @classmethod
+    def start(cls, tcu: Tcu, options: bytes, now_s: float) -> PlateauRoutine:
+        """Check the option record; take over the element's pressure.
+
+        :raises RoutineError: 0x13 bad length, 0x31 no such element.
+        """
+        if len(options) != 1:
+            raise RoutineError(Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT, "1 option byte")
+        if options[0] >= len(tcu.p.elements):
+            raise RoutineError(Nrc.REQUEST_OUT_OF_RANGE, "no such element")
+        r = cls(tcu, tcu.p.elements[options[0]], now_s)
+        tcu.overrides[r.element] = 0.0
+        return r
+
+    def _command(self, t: float) -> float:
+        ramp = self.top_bar / self.rate_bar_s
+        if t < ramp:
+            return self.rate_bar_s * t
+        if t < ramp + self.hold_s:
+            return self.top_bar
+        return max(0.0, self.top_bar - self.rate_bar_s * (t - ramp - self.hold_s))
+
+    @staticmethod
+    def _fit(samples: list[tuple[float, float]]) -> tuple[float, float]:
+        n = len(samples)
+        mt = sum(t for t, _ in samples) / n
+        mp = sum(p for _, p in samples) / n
+        var = sum((t - mt) ** 2 for t, _ in samples)
+        slope = sum((t - mt) * (p - mp) for t, p in samples) / var if var > 0 else 0.0
+        return mp, slope
+
+    def step(self, now_s: float, plant: PlantOutputs | None) -> bytes | None:
+        """Advance; return the final positive response when done."""
+        t = now_s - self.t0_s
+        cmd = self._command(t)
+        k = self.tcu.p.elements.index(self.element)
+        if plant is not None:
+            p = plant.pressures_bar[k]
+            prev_cmd = self.tcu.overrides.get(self.element, 0.0)
+            slow = False
+            if self._prev is not None and t > self._prev[0]:
+                slow = abs(p - self._prev[1]) / (t - self._prev[0]) < 0.5 * self.rate_bar_s
+            self._prev = (t, p)
+            rising = t < self.top_bar / self.rate_bar_s
+            if slow and p > self.floor_bar:
+                if rising and prev_cmd - p > self.gap_bar:
+                    self.up.append((t, p))
+                elif not rising and p - prev_cmd > self.gap_bar:
+                    self.down.append((t, p))
+        self.tcu.overrides[self.element] = cmd
+        total = 2 * self.top_bar / self.rate_bar_s + self.hold_s + self.settle_s
+        if t < total:
+            return None
+        self.tcu.overrides.pop(self.element, None)
+        if len(self.up) < 5 or len(self.down) < 5:
+            return self.on_done(struct.pack(">BHhHh", 1, 0, 0, 0, 0))
+        (la, sa), (lr, sr) = self._fit(self.up), self._fit(self.down)
+        return self.on_done(
+            struct.pack(
+                ">BHhHh", 0, round(la * 1000), round(sa * 1000), round(lr * 1000), round(sr * 1000)
+            )
+        )

@@ -10,7 +10,7 @@ session, relocks and hands IO control back to the ECU.
 Services: 0x10 (default 01, extended 03, EOL 40; EOL only from extended), 0x11 (01 hard,
 03 soft), 0x27 (01/02, key = seed XOR key_mask), 0x22, 0x2E (VIN and serial, EOL session and
 unlocked), 0x2F (element pressure 0x0201.., extended/EOL and unlocked), 0x31 (0x0201 overlap
-shift, extended/EOL and unlocked), 0x19 (01, 02), 0x14 (group FFFFFF), 0x3E.
+shift, 0x0202 return-spring plateau; extended/EOL and unlocked), 0x19 (01, 02), 0x14 (group FFFFFF), 0x3E.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 from bench_server.ecu.dtc import AVAILABILITY_MASK
 from bench_server.ecu.uds.codes import Nrc, Session, Sid, negative
-from bench_server.ecu.uds.routines import OverlapShiftRoutine, RoutineError
+from bench_server.ecu.uds.routines import OverlapShiftRoutine, PlateauRoutine, RoutineError
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -33,6 +33,8 @@ DID_VIN, DID_SERIAL, DID_SW = 0xF190, 0xF18C, 0xF189
 DID_SPEEDS, DID_PRESSURES, DID_STATES, DID_GEAR = 0x0101, 0x0102, 0x0103, 0x0104
 DID_IO_BASE = 0x0201  # + element index: IO control of one element's pressure
 RID_OVERLAP_SHIFT = 0x0201
+RID_PLATEAU = 0x0202
+ROUTINES = {RID_OVERLAP_SHIFT: OverlapShiftRoutine, RID_PLATEAU: PlateauRoutine}
 STATES = {"S1": 1, "S2": 2, "S3": 3, "S4": 4}
 
 
@@ -64,8 +66,9 @@ class UdsServer:
         self._attempts = 0
         self._locked_until = -1.0
         self._last_request_s = 0.0
-        self.routine: OverlapShiftRoutine | None = None
-        self._routine_result: bytes | None = None
+        self.routine: OverlapShiftRoutine | PlateauRoutine | None = None
+        self._routine_rid = 0
+        self._results: dict[int, bytes] = {}
         self._next_pending_s = 0.0
         self.resets = 0
 
@@ -269,30 +272,31 @@ class UdsServer:
         if sub not in (0x01, 0x02, 0x03):
             return negative(sid, Nrc.SUB_FUNCTION_NOT_SUPPORTED)
         rid = int.from_bytes(req[2:4], "big")
-        if rid != RID_OVERLAP_SHIFT:
+        if rid not in ROUTINES:
             return negative(sid, Nrc.REQUEST_OUT_OF_RANGE)
         if self.session == Session.DEFAULT:
             return negative(sid, Nrc.SERVICE_NOT_SUPPORTED_IN_ACTIVE_SESSION)
         if not self.unlocked:
             return negative(sid, Nrc.SECURITY_ACCESS_DENIED)
         if sub == 0x03:
-            if self._routine_result is None:
+            if rid not in self._results:
                 return negative(sid, Nrc.REQUEST_SEQUENCE_ERROR)
-            return bytes((0x71, 0x03)) + req[2:4] + self._routine_result
+            return bytes((0x71, 0x03)) + req[2:4] + self._results[rid]
         if sub == 0x02:
             return negative(sid, Nrc.REQUEST_SEQUENCE_ERROR)  # nothing running to stop
         try:
-            self.routine = OverlapShiftRoutine.start(self.tcu, req[4:], now_s)
+            self.routine = ROUTINES[rid].start(self.tcu, req[4:], now_s)
         except RoutineError as err:
             return negative(sid, err.nrc)
-        self._routine_result = None
+        self._results.pop(rid, None)
+        self._routine_rid = rid
         self.routine.on_done = self._store_result
         self._next_pending_s = now_s + self.p.pending_interval_s
         return negative(sid, Nrc.RESPONSE_PENDING)
 
     def _store_result(self, record: bytes) -> bytes:
-        self._routine_result = record
-        return bytes((0x71, 0x01)) + RID_OVERLAP_SHIFT.to_bytes(2, "big") + record
+        self._results[self._routine_rid] = record
+        return bytes((0x71, 0x01)) + self._routine_rid.to_bytes(2, "big") + record
 
     def _read_dtc(self, req: bytes, now_s: float) -> bytes:
         sid = req[0]
