@@ -10,7 +10,8 @@ session, relocks and hands IO control back to the ECU.
 Services: 0x10 (default 01, extended 03, EOL 40; EOL only from extended), 0x11 (01 hard,
 03 soft), 0x27 (01/02, key = seed XOR key_mask), 0x22, 0x2E (VIN and serial, EOL session and
 unlocked), 0x2F (element pressure 0x0201.., extended/EOL and unlocked), 0x31 (0x0201 overlap
-shift, 0x0202 return-spring plateau; extended/EOL and unlocked), 0x19 (01, 02), 0x14 (group FFFFFF), 0x3E.
+shift, 0x0202 return-spring plateau; extended/EOL and unlocked), 0x19 (01, 02),
+0x14 (group FFFFFF), 0x3E.
 """
 
 from __future__ import annotations
@@ -34,7 +35,10 @@ DID_SPEEDS, DID_PRESSURES, DID_STATES, DID_GEAR = 0x0101, 0x0102, 0x0103, 0x0104
 DID_IO_BASE = 0x0201  # + element index: IO control of one element's pressure
 RID_OVERLAP_SHIFT = 0x0201
 RID_PLATEAU = 0x0202
-ROUTINES = {RID_OVERLAP_SHIFT: OverlapShiftRoutine, RID_PLATEAU: PlateauRoutine}
+ROUTINES: dict[int, type[OverlapShiftRoutine] | type[PlateauRoutine]] = {
+    RID_OVERLAP_SHIFT: OverlapShiftRoutine,
+    RID_PLATEAU: PlateauRoutine,
+}
 STATES = {"S1": 1, "S2": 2, "S3": 3, "S4": 4}
 
 
