@@ -259,7 +259,15 @@ class BenchServer:
 
     # -- the cycle ----------------------------------------------------------------------
     def cycle(self, k: int) -> None:
-        """One cycle: inboxes -> ECU (UDS, TCU) -> plant -> outboxes and telemetry."""
+        """One cycle: cyclic TX -> inboxes -> ECU (UDS, TCU) -> plant -> outboxes, telemetry.
+
+        The cyclic CAN frames go out first, with the values the previous cycle computed: their
+        period jitter is then the wake-up jitter alone, not that of the cycle's work.
+        """
+        if self.matrix is not None and self.can is not None:
+            status = self.tcu.status(self._w_int, int(self.uds.session))
+            for fid, payload in self.matrix.due(self.t_s, status.__getitem__):
+                self.can.send(fid, payload)
         while self._inbox:
             req, fut = self._inbox.popleft()
             if fut.done():  # the requester gave up
@@ -307,10 +315,6 @@ class BenchServer:
             if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
                 raise PlantDivergedError(f"plant state not finite in cycle {k}")
             self.last = out
-        if self.matrix is not None and self.can is not None:
-            status = self.tcu.status(self._w_int, int(self.uds.session))
-            for fid, payload in self.matrix.due(t, status.__getitem__):
-                self.can.send(fid, payload)
         if iso is not None:
             iso.process()
         self.t_s = t + self.params.cycle_s

@@ -312,6 +312,15 @@ def _cmd_bench_timing(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_can(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import can_bench
+
+    if args.requests < 1 or not (args.flood_s > 0.0 and math.isfinite(args.flood_s)):
+        raise ConfigError("command line", "--requests/--flood-s", "must be positive")
+    _emit(can_bench.run(args.requests, args.flood_s), args.json)
+    return 0
+
+
 def _cmd_bench_components(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import components
 
@@ -419,6 +428,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--sched", choices=["other", "fifo", "both"], default="other", help="scheduling class"
     )
     tb.set_defaults(func=_cmd_bench_timing)
+    cb = bench_sub.add_parser(
+        "can", help="UDS latency, TX jitter, frame rate (virtual, socketcand)"
+    )
+    _common(cb, config=False, out=False)
+    cb.add_argument("--requests", type=int, default=500, help="UDS requests per kind")
+    cb.add_argument("--flood-s", type=float, default=1.0, help="seconds per flood rate")
+    cb.set_defaults(func=_cmd_bench_can)
     return parser
 
 
