@@ -186,8 +186,8 @@ def _endpoints(proc: subprocess.Popen[str]) -> dict[str, str]:
     return found
 
 
-def test_real_run_for_2_s(tmp_path: Path) -> None:
-    proc = _spawn(tmp_path, "--duration", "2")
+def test_real_run_for_2_s(tmp_path: Path, spawned) -> None:
+    proc = spawned("--duration", "2")
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "stopped after 2000 cycles" in out
@@ -199,8 +199,25 @@ def test_real_run_for_2_s(tmp_path: Path) -> None:
     assert "timerfd" in err
 
 
-def test_sigterm_flushes_the_log_and_exits_0_with_a_slow_subscriber(tmp_path: Path) -> None:
-    proc = _spawn(tmp_path)
+@pytest.fixture
+def spawned(tmp_path: Path):
+    procs: list[subprocess.Popen[str]] = []
+
+    def start(*extra: str) -> subprocess.Popen[str]:
+        procs.append(_spawn(tmp_path, *extra))
+        return procs[-1]
+
+    yield start
+    for p in procs:  # never leave a server behind, even when a test fails
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+
+
+def test_sigterm_flushes_the_log_and_exits_0_with_a_slow_subscriber(
+    tmp_path: Path, spawned
+) -> None:
+    proc = spawned()
     ends = _endpoints(proc)
     ctx = zmq.Context.instance()
     sub = ctx.socket(zmq.SUB)  # subscribes and never reads
@@ -233,8 +250,8 @@ def test_sigterm_flushes_the_log_and_exits_0_with_a_slow_subscriber(tmp_path: Pa
     sub.close(0)
 
 
-def test_control_stop_command(tmp_path: Path) -> None:
-    proc = _spawn(tmp_path)
+def test_control_stop_command(tmp_path: Path, spawned) -> None:
+    proc = spawned()
     ends = _endpoints(proc)
     req = zmq.Context.instance().socket(zmq.REQ)
     req.setsockopt(zmq.LINGER, 0)
