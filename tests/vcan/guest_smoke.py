@@ -1,0 +1,118 @@
+"""Smoke test on a real socketcan vcan0 (inside the vcan-vm guest, or natively where vcan exists).
+
+Run as ``python tests/vcan/guest_smoke.py [CHANNEL]``; prints one JSON line and exits 0 only if
+every check passed.  No timing assertions: under TCG Python is 20-40x slower.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import can
+import isotp
+import udsoncan
+import zmq
+from udsoncan.client import Client
+from udsoncan.connections import PythonIsoTpConnection
+
+CHANNEL = sys.argv[1] if len(sys.argv) > 1 else "vcan0"
+CONTROL = "tcp://127.0.0.1:5587"
+MASK = 0x5A3C96E1
+
+
+def control(cmd: dict) -> dict:
+    req = zmq.Context.instance().socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.setsockopt(zmq.RCVTIMEO, 5000)
+    req.connect(CONTROL)
+    try:
+        req.send_json(cmd)
+        return req.recv_json()
+    finally:
+        req.close(0)
+
+
+def main() -> int:
+    results: dict = {"channel": CHANNEL}
+    env = {**os.environ}
+    server = subprocess.Popen(
+        [sys.executable, "-m", "bench_server", "run", "--can-interface", "socketcan",
+         "--can-channel", CHANNEL, "--timing-log", "/tmp/vcan-smoke.bstl", "--control", CONTROL,
+         "--telemetry", "tcp://127.0.0.1:*", "--socketcand-port", "0"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    ok = False
+    try:
+        for _ in range(600):  # the server starts slowly under TCG
+            try:
+                if control({"cmd": "status"}).get("ok"):
+                    break
+            except zmq.Again:
+                pass
+            if server.poll() is not None:
+                break
+            time.sleep(0.5)
+        # UDS with udsoncan over can-isotp on the real kernel
+        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+        notifier = can.Notifier(bus, [])
+        addr = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=0x7E1, rxid=0x7E9)
+        stack = isotp.NotifierBasedCanStack(
+            bus, notifier, address=addr, params={"blocking_send": True}
+        )
+        cfg = dict(udsoncan.configs.default_client_config)
+        cfg["data_identifiers"] = {0xF190: udsoncan.AsciiCodec(17)}
+        cfg["input_output"] = {0x0201: ">H"}
+        cfg["p2_timeout"] = 10.0
+        cfg["p2_star_timeout"] = 30.0
+        cfg["request_timeout"] = 60.0
+        cfg["security_algo"] = lambda level, seed, params: (
+            int.from_bytes(seed, "big") ^ MASK
+        ).to_bytes(4, "big")
+        with Client(PythonIsoTpConnection(stack), config=cfg) as client:
+            results["vin"] = client.read_data_by_identifier(0xF190).service_data.values[0xF190]
+            client.change_session(3)
+            client.unlock_security_access(1)
+            results["io"] = (
+                client.io_control(0x0201, control_param=3, values=[3000]).get_payload().hex()
+            )
+        notifier.stop()
+        bus.shutdown()
+        # can-utils through the kernel: a command frame in, status frames out
+        dump = subprocess.Popen(["candump", "-n", "3", "-T", "60000", f"{CHANNEL},181:7FF"],
+                                stdout=subprocess.PIPE, text=True)  # fmt: skip
+        time.sleep(1.0)
+        # EOL_Cmd_A (B05, B06 at 12 bar, alive 1) with its CRC-8 checksum
+        subprocess.run(["cansend", CHANNEL, "201#00004BB0140001FD"], check=True)
+        out, _ = dump.communicate(timeout=90)
+        results["candump_181_frames"] = sum(1 for line in out.splitlines() if " 181 " in line)
+        time.sleep(2.0)
+        st = control({"cmd": "status"})["result"]
+        results["matrix"] = st["can"]["matrix"]
+        control({"cmd": "stop"})
+        server.wait(120)
+        results["server_exit"] = server.returncode
+        ok = (
+            results["vin"] == "WDD2050001A000001"
+            and results["io"].startswith("6f020103")
+            and results["candump_181_frames"] == 3
+            and results["matrix"]["rx_ok"] >= 1
+            and results["server_exit"] == 0
+        )
+    except Exception as err:
+        results["error"] = f"{type(err).__name__}: {err}"
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait(30)
+        if server.stderr is not None and not ok:
+            results["server_stderr"] = server.stderr.read()[-2000:]
+    print("VCAN-SMOKE " + json.dumps(results), flush=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
