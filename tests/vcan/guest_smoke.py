@@ -24,16 +24,22 @@ CONTROL = "tcp://127.0.0.1:5587"
 MASK = 0x5A3C96E1
 
 
-def control(cmd: dict) -> dict:
-    req = zmq.Context.instance().socket(zmq.REQ)
-    req.setsockopt(zmq.LINGER, 0)
-    req.setsockopt(zmq.RCVTIMEO, 5000)
-    req.connect(CONTROL)
-    try:
-        req.send_json(cmd)
-        return req.recv_json()
-    finally:
-        req.close(0)
+def control(cmd: dict, timeout_ms: int = 5000, tries: int = 1) -> dict:
+    """One control request; under TCG the guest can be slow, so callers may retry."""
+    for attempt in range(tries):
+        req = zmq.Context.instance().socket(zmq.REQ)
+        req.setsockopt(zmq.LINGER, 0)
+        req.setsockopt(zmq.RCVTIMEO, timeout_ms)
+        req.connect(CONTROL)
+        try:
+            req.send_json(cmd)
+            return req.recv_json()
+        except zmq.Again:
+            if attempt == tries - 1:
+                raise
+        finally:
+            req.close(0)
+    raise AssertionError("unreachable")
 
 
 def main() -> int:
@@ -90,9 +96,9 @@ def main() -> int:
         out, _ = dump.communicate(timeout=90)
         results["candump_181_frames"] = sum(1 for line in out.splitlines() if " 181 " in line)
         time.sleep(2.0)
-        st = control({"cmd": "status"})["result"]
+        st = control({"cmd": "status"}, 30_000, 3)["result"]
         results["matrix"] = st["can"]["matrix"]
-        control({"cmd": "stop"})
+        control({"cmd": "stop"}, 30_000, 3)
         server.wait(120)
         results["server_exit"] = server.returncode
         ok = (

@@ -64,7 +64,7 @@ def test_smoke_on_real_vcan() -> None:
         if proc.returncode == 4:
             pytest.skip(f"vcan guest could not be prepared: {proc.stderr.strip()[-300:]}")
         res = _result(proc.stdout)
-    assert res.get("error") is None, res
+    assert res.get("error") is None, json.dumps(res, indent=1)
     assert res["vin"] == "WDD2050001A000001"  # UDS over can-isotp on socketcan
     assert res["io"].startswith("6f020103")  # 0x2F accepted
     assert res["candump_181_frames"] == 3  # can-utils saw the status frames
