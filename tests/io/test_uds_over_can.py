@@ -29,6 +29,49 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def raw(conn: Any, payload: bytes) -> udsoncan.Response:
+    """One request over the real ISO-TP connection, parsed by udsoncan."""
+    conn.empty_rxqueue()
+    conn.send(payload)
+    return udsoncan.Response.from_payload(conn.wait_frame(timeout=2.0))
+
+
+def nrc_sweep(conn: Any) -> dict[str, int]:
+    """Every NRC path of the server, answered over ISO-TP and parsed by udsoncan."""
+    seq = [
+        ("11 unknown service", b"\x85\x00"),
+        ("12 bad sub-function", b"\x11\x07"),
+        ("13 bad length", b"\x3e"),
+        ("31 out of range", b"\x22\x12\x34"),
+        ("24 key before seed", b"\x27\x02\x00\x00\x00\x00"),
+        ("35 invalid key", None),
+        ("35 invalid key again", None),
+        ("36 exceeded attempts", None),
+        ("37 delay not expired", b"\x27\x01"),
+        ("33 locked", b"\x2f\x02\x01\x03\x0b\xb8"),
+        ("7E EOL from default", b"\x10\x01"),  # first back to default (positive) ...
+        ("7E EOL from default ", b"\x10\x40"),
+        ("7F service not in session", b"\x27\x01"),
+    ]
+    out: dict[str, int] = {}
+    raw(conn, b"\x10\x03")  # extended, locked
+    seed = raw(conn, b"\x27\x01").data[1:5]
+    key = (int.from_bytes(seed, "big") ^ MASK).to_bytes(4, "big")
+    assert raw(conn, b"\x27\x02" + key).positive
+    # unlocked: the routine's own condition check (the TCU is in 3rd gear, not 5th)
+    resp = raw(conn, b"\x31\x01\x02\x01\x05\x06\x00\xfa")
+    out["22 conditions (not in 5th gear)"] = int(resp.code)
+    raw(conn, b"\x10\x03")  # re-entering the session relocks
+    for name, payload in seq:
+        if payload is None:  # a wrong key for a fresh seed
+            seed = raw(conn, b"\x27\x01").data[1:5]
+            bad = (int.from_bytes(seed, "big") ^ MASK ^ 1).to_bytes(4, "big")
+            payload = b"\x27\x02" + bad
+        resp = raw(conn, payload)
+        out[name] = 0 if resp.positive else int(resp.code)
+    return out
+
+
 def client_session(channel: str, control: str, results: dict[str, Any]) -> None:
     bus = can.Bus(interface="virtual", channel=channel)
     notifier = can.Notifier(bus, [])
@@ -75,7 +118,17 @@ def client_session(channel: str, control: str, results: dict[str, Any]) -> None:
             client.tester_present()
             dtcs = client.get_dtc_by_status_mask(0x08)
             results["dtc_count"] = len(dtcs.service_data.dtcs)
+            results["dtc_number"] = client.get_number_of_dtc_by_status_mask(
+                0x08
+            ).service_data.dtc_count
             client.clear_dtc(0xFFFFFF)
+            client.change_session(0x40)  # EOL session (from extended), relocks
+            client.unlock_security_access(1)
+            client.write_data_by_identifier(0xF190, "WDD2050001A999999")
+            results["vin_written"] = client.read_data_by_identifier(0xF190).service_data.values[
+                0xF190
+            ]
+            results["nrcs"] = nrc_sweep(client.conn)
             client.ecu_reset(1)
             results["ok"] = True
     except Exception as err:  # reported by the test
@@ -120,4 +173,14 @@ def test_udsoncan_client_over_isotp(tmp_path) -> None:
     assert routine[:4] == b"\x71\x01\x02\x01"
     assert routine[4] == 0  # synchronised
     assert 300 < int.from_bytes(routine[5:7], "big") < 700
-    assert results["dtc_count"] >= 0
+    assert results["dtc_count"] == results["dtc_number"]
+    assert results["vin_written"] == "WDD2050001A999999"  # 0x2E in the EOL session
+    nrcs = results["nrcs"]
+    expected = {
+        "11 unknown service": 0x11, "12 bad sub-function": 0x12, "13 bad length": 0x13,
+        "31 out of range": 0x31, "24 key before seed": 0x24, "35 invalid key": 0x35,
+        "35 invalid key again": 0x35, "36 exceeded attempts": 0x36, "37 delay not expired": 0x37,
+        "33 locked": 0x33, "22 conditions (not in 5th gear)": 0x22, "7E EOL from default": 0,
+        "7E EOL from default ": 0x7E, "7F service not in session": 0x7F,
+    }  # fmt: skip
+    assert nrcs == expected
