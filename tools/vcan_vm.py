@@ -114,12 +114,14 @@ mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose,msize=262144 hostroo
 mount -t tmpfs -o size=1g tmpfs /upper
 mkdir -p /upper/u /upper/w
 mount -t overlay overlay -o lowerdir=/host,upperdir=/upper/u,workdir=/upper/w /newroot
-mount -t 9p -o trans=virtio,version=9p2000.L,cache=none,msize=262144 work /newroot$WORK
 mount -t proc proc /newroot/proc
 mount -t sysfs sys /newroot/sys
 mount -t devtmpfs dev /newroot/dev
 mount -t tmpfs tmpfs /newroot/tmp
 mount -t tmpfs tmpfs /newroot/run
+# the project last: it may live under /tmp (CI clones do), which the tmpfs above would hide
+mkdir -p /newroot$WORK
+mount -t 9p -o trans=virtio,version=9p2000.L,cache=none,msize=262144 work /newroot$WORK
 chroot /newroot /bin/bash $WORK/.vcan-vm/run.sh
 echo $? > /newroot$WORK/.vcan-vm/exit
 sync
