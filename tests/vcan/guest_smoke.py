@@ -75,6 +75,7 @@ def main() -> int:
         cfg["p2_timeout"] = 10.0
         cfg["p2_star_timeout"] = 30.0
         cfg["request_timeout"] = 60.0
+        cfg["use_server_timing"] = False  # the server announces P2 = 50 ms; TCG cannot keep it
         cfg["security_algo"] = lambda level, seed, params: (
             int.from_bytes(seed, "big") ^ MASK
         ).to_bytes(4, "big")
