@@ -2,23 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Self
+from typing import Annotated, Literal, Self, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
 #: plant signals the telemetry can publish (names of ``PlantOutputs`` fields)
-SIGNALS = (
-    "w_in_rad_s",
-    "w_out_rad_s",
-    "t_in_nm",
-    "t_out_nm",
-    "pressures_bar",
-    "actuator_states",
-    "slip_rad_s",
-    "element_torque_nm",
-    "shaft_speeds_rad_s",
-    "loss_power_w",
-)
 Signal = Literal[
     "w_in_rad_s",
     "w_out_rad_s",
@@ -31,6 +19,7 @@ Signal = Literal[
     "shaft_speeds_rad_s",
     "loss_power_w",
 ]
+SIGNALS: tuple[str, ...] = get_args(Signal)
 
 
 class _Model(BaseModel):

@@ -45,20 +45,25 @@ print(json.dumps(out))
 """
 
 
-def test_python_can_socketcand_client_reaches_the_bench(tmp_path: Path) -> None:
-    port = free_port()
+def start_server(tmp_path: Path, port: int) -> subprocess.Popen[str]:
+    """``bench-server run`` with socketcand on ``port``; returns once the bridge listens."""
     server = subprocess.Popen(
         [sys.executable, "-m", "bench_server", "run", "--timing-log", str(tmp_path / "t.bstl"),
          "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
          "--socketcand-port", str(port)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    assert server.stderr is not None
+    for _ in range(200):
+        if "socketcand" in server.stderr.readline():
+            break
+    return server
+
+
+def test_python_can_socketcand_client_reaches_the_bench(tmp_path: Path) -> None:
+    port = free_port()
+    server = start_server(tmp_path, port)
     try:
-        assert server.stderr is not None
-        for _ in range(200):
-            line = server.stderr.readline()
-            if "socketcand" in line:
-                break
         client = subprocess.run(
             [sys.executable, "-c", CLIENT, str(port)], capture_output=True, text=True, timeout=60
         )
@@ -74,17 +79,8 @@ def test_python_can_socketcand_client_reaches_the_bench(tmp_path: Path) -> None:
 
 def test_malformed_commands_get_errors_and_the_connection_stays(tmp_path: Path) -> None:
     port = free_port()
-    server = subprocess.Popen(
-        [sys.executable, "-m", "bench_server", "run", "--timing-log", str(tmp_path / "t.bstl"),
-         "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
-         "--socketcand-port", str(port)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    server = start_server(tmp_path, port)
     try:
-        assert server.stderr is not None
-        for _ in range(200):
-            if "socketcand" in server.stderr.readline():
-                break
         with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
             assert s.recv(64) == b"< hi >"
             s.sendall(b"< open can9 >")
