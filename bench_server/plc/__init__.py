@@ -1,0 +1,1 @@
+"""The emulated bench PLC: scan cycle, modes, interlocks, watchdog, tag map (sans-I/O)."""

@@ -1,0 +1,142 @@
+"""Tags of the PLC process image and their register encoding (data and pure codecs).
+
+A tag lives in one Modbus table (coils and discrete inputs hold bools; holding and input
+registers hold 16-bit words) at a 0-based address.  Register tags have a type (``int16``,
+``uint16``, ``int32``, ``float32``), a scale (engineering value = raw * scale; for
+``float32`` the scale divides the value before packing) and, for 32-bit types, a word order:
+``big`` puts the high word first (Modbus convention, mbpoll ``-B``), ``little`` the low word.
+Writable tags may carry a range; values outside it are refused (Modbus exception 03).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from enum import StrEnum
+
+
+class Table(StrEnum):
+    """Modbus data tables."""
+
+    COIL = "coil"
+    DISCRETE_INPUT = "discrete_input"
+    HOLDING = "holding"
+    INPUT = "input"
+
+
+class DType(StrEnum):
+    """Encoded types."""
+
+    BOOL = "bool"
+    INT16 = "int16"
+    UINT16 = "uint16"
+    INT32 = "int32"
+    FLOAT32 = "float32"
+
+
+BIT_TABLES = (Table.COIL, Table.DISCRETE_INPUT)
+WIDTH = {DType.BOOL: 1, DType.INT16: 1, DType.UINT16: 1, DType.INT32: 2, DType.FLOAT32: 2}
+LIMITS = {
+    DType.INT16: (-(2**15), 2**15 - 1),
+    DType.UINT16: (0, 2**16 - 1),
+    DType.INT32: (-(2**31), 2**31 - 1),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Tag:
+    """One named value of the process image."""
+
+    name: str
+    table: Table
+    address: int
+    dtype: DType
+    scale: float = 1.0
+    word_order: str = "big"
+    writable: bool = False
+    minimum: float | None = None
+    maximum: float | None = None
+
+    def __post_init__(self) -> None:
+        """Check the combination once."""
+        if (self.table in BIT_TABLES) != (self.dtype == DType.BOOL):
+            raise ValueError(f"{self.name}: {self.dtype} does not fit table {self.table}")
+        if not 0 <= self.address <= 65535 - WIDTH[self.dtype] + 1:
+            raise ValueError(f"{self.name}: address {self.address} out of 0..65535")
+        if self.scale == 0.0 or not math.isfinite(self.scale):
+            raise ValueError(f"{self.name}: scale must be finite and non-zero")
+        if self.word_order not in ("big", "little"):
+            raise ValueError(f"{self.name}: word_order must be big or little")
+        if self.writable and self.table in (Table.DISCRETE_INPUT, Table.INPUT):
+            raise ValueError(f"{self.name}: {self.table} is read-only in Modbus")
+
+    @property
+    def width(self) -> int:
+        """Registers (or bits) it occupies."""
+        return WIDTH[self.dtype]
+
+    def in_range(self, value: float) -> bool:
+        """Whether a written value is acceptable."""
+        if self.dtype == DType.BOOL:
+            return value in (0, 1)
+        if not math.isfinite(value):
+            return False
+        lo, hi = self.minimum, self.maximum
+        return (lo is None or value >= lo) and (hi is None or value <= hi)
+
+    def encode(self, value: float) -> tuple[int, ...]:
+        """Engineering value -> register words (or one bit).
+
+        :raises ValueError: if the value does not fit the type.
+        """
+        if self.dtype == DType.BOOL:
+            return (1 if value else 0,)
+        if self.dtype == DType.FLOAT32:
+            raw = struct.pack(">f", value / self.scale)
+        else:
+            n = round(value / self.scale)
+            lo, hi = LIMITS[self.dtype]
+            if not lo <= n <= hi:
+                raise ValueError(
+                    f"{self.name}: {value} does not fit {self.dtype} with scale {self.scale}"
+                )
+            if self.dtype == DType.INT32:
+                raw = struct.pack(">i", n)
+            else:
+                return (n & 0xFFFF,)
+        hi_w, lo_w = struct.unpack(">HH", raw)
+        return (hi_w, lo_w) if self.word_order == "big" else (lo_w, hi_w)
+
+    def decode(self, words: tuple[int, ...] | list[int]) -> float:
+        """Register words (or one bit) -> engineering value."""
+        if self.dtype == DType.BOOL:
+            return 1.0 if words[0] else 0.0
+        if self.dtype == DType.UINT16:
+            return words[0] * self.scale
+        if self.dtype == DType.INT16:
+            w = words[0]
+            return (w - 0x10000 if w & 0x8000 else w) * self.scale
+        hi_w, lo_w = (words[0], words[1]) if self.word_order == "big" else (words[1], words[0])
+        raw = struct.pack(">HH", hi_w, lo_w)
+        if self.dtype == DType.INT32:
+            return float(struct.unpack(">i", raw)[0]) * self.scale
+        return float(struct.unpack(">f", raw)[0]) * self.scale
+
+
+def check_map(tags: list[Tag]) -> None:
+    """Refuse duplicate names and overlapping addresses within a table.
+
+    :raises ValueError: naming both tags.
+    """
+    names: set[str] = set()
+    used: dict[tuple[Table, int], str] = {}
+    for t in tags:
+        if t.name in names:
+            raise ValueError(f"tag {t.name} defined twice")
+        names.add(t.name)
+        for a in range(t.address, t.address + t.width):
+            other = used.get((t.table, a))
+            if other is not None:
+                raise ValueError(f"tags {other} and {t.name} overlap at {t.table} {a}")
+            used[(t.table, a)] = t.name

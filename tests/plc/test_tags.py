@@ -1,0 +1,95 @@
+"""Register encoding of the tags: hypothesis round trips over types, scales and word orders."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from bench_server.plc.tags import DType, Table, Tag, check_map
+
+scales = st.sampled_from([1.0, 0.1, 0.01, 0.5, 10.0])
+orders = st.sampled_from(["big", "little"])
+
+
+@given(value=st.integers(-(2**15), 2**15 - 1), scale=scales)
+def test_int16_round_trip(value: int, scale: float) -> None:
+    t = Tag("x", Table.HOLDING, 0, DType.INT16, scale=scale)
+    words = t.encode(value * scale)
+    assert len(words) == 1
+    assert 0 <= words[0] <= 0xFFFF
+    assert t.decode(words) == pytest.approx(value * scale)
+
+
+@given(value=st.integers(0, 2**16 - 1), scale=scales)
+def test_uint16_round_trip(value: int, scale: float) -> None:
+    t = Tag("x", Table.INPUT, 0, DType.UINT16, scale=scale)
+    assert t.decode(t.encode(value * scale)) == pytest.approx(value * scale)
+
+
+@given(value=st.integers(-(2**31), 2**31 - 1), scale=scales, order=orders)
+def test_int32_round_trip(value: int, scale: float, order: str) -> None:
+    t = Tag("x", Table.HOLDING, 10, DType.INT32, scale=scale, word_order=order)
+    words = t.encode(value * scale)
+    assert len(words) == 2
+    assert t.decode(words) == pytest.approx(value * scale, rel=1e-12, abs=scale)
+
+
+@given(value=st.floats(-1e6, 1e6, width=32, allow_subnormal=False), scale=scales, order=orders)
+def test_float32_round_trip(value: float, scale: float, order: str) -> None:
+    t = Tag("x", Table.INPUT, 4, DType.FLOAT32, scale=scale, word_order=order)
+    got = t.decode(t.encode(value))
+    assert got == pytest.approx(value, rel=1e-6, abs=1e-30)
+
+
+def test_float32_word_orders_are_mirror_images() -> None:
+    big = Tag("x", Table.HOLDING, 0, DType.FLOAT32, word_order="big")
+    little = Tag("x", Table.HOLDING, 0, DType.FLOAT32, word_order="little")
+    assert big.encode(123.5) == struct.unpack(">HH", struct.pack(">f", 123.5))
+    assert little.encode(123.5) == tuple(reversed(big.encode(123.5)))
+
+
+def test_out_of_type_values_are_refused() -> None:
+    with pytest.raises(ValueError, match="does not fit"):
+        Tag("x", Table.HOLDING, 0, DType.INT16).encode(40000)
+    with pytest.raises(ValueError, match="does not fit"):
+        Tag("x", Table.HOLDING, 0, DType.UINT16, scale=0.1).encode(-1.0)
+
+
+def test_range_check() -> None:
+    t = Tag("sp", Table.HOLDING, 0, DType.FLOAT32, writable=True, minimum=0.0, maximum=600.0)
+    assert t.in_range(100.0)
+    assert not t.in_range(601.0)
+    assert not t.in_range(math.nan)
+    b = Tag("on", Table.COIL, 0, DType.BOOL, writable=True)
+    assert b.in_range(1)
+    assert not b.in_range(2)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"table": Table.HOLDING, "dtype": DType.BOOL}, "does not fit"),
+        ({"table": Table.COIL, "dtype": DType.INT16}, "does not fit"),
+        ({"table": Table.INPUT, "dtype": DType.INT16, "writable": True}, "read-only"),
+        ({"table": Table.HOLDING, "dtype": DType.INT32, "address": 65535}, "address"),
+        ({"table": Table.HOLDING, "dtype": DType.INT16, "scale": 0.0}, "scale"),
+        ({"table": Table.HOLDING, "dtype": DType.INT32, "word_order": "middle"}, "word_order"),
+    ],
+)
+def test_bad_tags_are_refused(kwargs: dict, match: str) -> None:
+    args = {"name": "x", "address": 0, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        Tag(**args)
+
+
+def test_overlaps_and_duplicates_are_refused() -> None:
+    a = Tag("a", Table.HOLDING, 0, DType.FLOAT32)
+    with pytest.raises(ValueError, match="overlap"):
+        check_map([a, Tag("b", Table.HOLDING, 1, DType.INT16)])
+    with pytest.raises(ValueError, match="twice"):
+        check_map([a, Tag("a", Table.INPUT, 0, DType.INT16)])
+    check_map([a, Tag("b", Table.INPUT, 1, DType.INT16)])  # other table: fine
