@@ -1,4 +1,4 @@
-"""Tags of the PLC process image and their register encoding (data and pure codecs).
+"""Process image: named tags, their register encoding, and the image the endpoints serve.
 
 A tag lives in one Modbus table (coils and discrete inputs hold bools; holding and input
 registers hold 16-bit words) at a 0-based address.  Register tags have a type (``int16``,
@@ -140,3 +140,76 @@ def check_map(tags: list[Tag]) -> None:
             if other is not None:
                 raise ValueError(f"tags {other} and {t.name} overlap at {t.table} {a}")
             used[(t.table, a)] = t.name
+
+
+ILLEGAL_ADDRESS = 0x02
+ILLEGAL_VALUE = 0x03
+
+
+class ProcessImage:
+    """Register image over a tag map; the cycle is its only writer.
+
+    The cycle publishes actual values with :meth:`publish`; an endpoint serves :meth:`read`
+    and validates writes with :meth:`check_write`, which returns the decoded
+    ``(name, value)`` pairs for the cycle to apply at its boundary (or a Modbus exception
+    code: 02 for an address outside a writable tag or a write that splits a tag, 03 for a
+    value out of range).
+
+    :param tags: the tag map (checked for overlaps).
+    """
+
+    def __init__(self, tags: list[Tag]) -> None:
+        """Build the empty image."""
+        check_map(tags)
+        self.tags = {t.name: t for t in tags}
+        self.words: dict[Table, dict[int, int]] = {tb: {} for tb in Table}
+        self._at: dict[tuple[Table, int], Tag] = {}
+        for t in tags:
+            for a in range(t.address, t.address + t.width):
+                self._at[(t.table, a)] = t
+                self.words[t.table][a] = 0
+
+    def publish(self, name: str, value: float) -> None:
+        """Cycle side: store a tag's value (clamped into its type where needed)."""
+        t = self.tags[name]
+        try:
+            words = t.encode(value)
+        except ValueError:
+            lo, hi = LIMITS.get(t.dtype, (0, 0))
+            words = t.encode(max(lo, min(hi, round(value / t.scale))) * t.scale)
+        for i, w in enumerate(words):
+            self.words[t.table][t.address + i] = w
+
+    def value(self, name: str) -> float:
+        """Decode a tag from the image."""
+        t = self.tags[name]
+        return t.decode([self.words[t.table][t.address + i] for i in range(t.width)])
+
+    def read(self, table: Table, address: int, count: int) -> list[int] | int:
+        """Words (or bits) ``address .. address+count-1``, or 02 if one is unmapped."""
+        words = self.words[table]
+        out = []
+        for a in range(address, address + count):
+            if a not in words:
+                return ILLEGAL_ADDRESS
+            out.append(words[a])
+        return out
+
+    def check_write(
+        self, table: Table, address: int, values: list[int]
+    ) -> list[tuple[str, float]] | int:
+        """Validate a write; return the decoded tag values or a Modbus exception code."""
+        end = address + len(values)
+        done: list[tuple[str, float]] = []
+        a = address
+        while a < end:
+            t = self._at.get((table, a))
+            if t is None or not t.writable or t.address != a or a + t.width > end:
+                return ILLEGAL_ADDRESS
+            words = values[a - address : a - address + t.width]
+            value = t.decode(words)
+            if not t.in_range(value):
+                return ILLEGAL_VALUE
+            done.append((t.name, value))
+            a += t.width
+        return done

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bench_server.plc.tags import DType, Table, Tag, check_map
+from bench_server.core.image import DType, Table, Tag, check_map
 
 scales = st.sampled_from([1.0, 0.1, 0.01, 0.5, 10.0])
 orders = st.sampled_from(["big", "little"])
@@ -93,3 +93,47 @@ def test_overlaps_and_duplicates_are_refused() -> None:
     with pytest.raises(ValueError, match="twice"):
         check_map([a, Tag("a", Table.INPUT, 0, DType.INT16)])
     check_map([a, Tag("b", Table.INPUT, 1, DType.INT16)])  # other table: fine
+
+
+def test_process_image_reads_publishes_and_validates_writes() -> None:
+    from bench_server.core.image import ProcessImage
+
+    img = ProcessImage(
+        [
+            Tag("w_out", Table.INPUT, 0, DType.FLOAT32),
+            Tag("status", Table.INPUT, 2, DType.UINT16),
+            Tag(
+                "speed_sp",
+                Table.HOLDING,
+                0,
+                DType.FLOAT32,
+                writable=True,
+                minimum=0.0,
+                maximum=600.0,
+            ),
+            Tag("mode_ro", Table.HOLDING, 2, DType.UINT16),
+            Tag("drives", Table.COIL, 0, DType.BOOL, writable=True),
+        ]
+    )
+    img.publish("w_out", 100.25)
+    img.publish("status", 70000)  # clamped into uint16
+    assert img.value("w_out") == pytest.approx(100.25)
+    assert img.value("status") == 65535
+    assert img.read(Table.INPUT, 0, 3) == [
+        *Tag("x", Table.INPUT, 0, DType.FLOAT32).encode(100.25),
+        65535,
+    ]
+    assert img.read(Table.INPUT, 2, 2) == 0x02  # register 3 is not mapped
+    sp = Tag("x", Table.HOLDING, 0, DType.FLOAT32).encode(250.0)
+    assert img.check_write(Table.HOLDING, 0, list(sp)) == [("speed_sp", 250.0)]
+    assert (
+        img.check_write(
+            Table.HOLDING, 0, list(Tag("x", Table.HOLDING, 0, DType.FLOAT32).encode(700.0))
+        )
+        == 0x03
+    )
+    assert img.check_write(Table.HOLDING, 1, [0]) == 0x02  # splits the float
+    assert img.check_write(Table.HOLDING, 2, [1]) == 0x02  # read-only tag
+    assert img.check_write(Table.HOLDING, 0, [*sp, 1]) == 0x02  # runs into the read-only tag
+    assert img.check_write(Table.COIL, 0, [1]) == [("drives", 1.0)]
+    assert img.value("speed_sp") == 0.0  # validation alone does not change the image

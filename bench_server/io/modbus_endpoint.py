@@ -1,0 +1,131 @@
+"""Modbus/TCP server (pymodbus, pinned) over a :class:`~bench_server.core.image.ProcessImage`.
+
+pymodbus does the framing, function-code dispatch and protocol limits (unknown function ->
+exception 01, quantities over 125 registers / 2000 bits -> 03); this module supplies the
+datastore.  Reads come from the image the cycle publishes; writes are validated against the
+tag map (02: not a writable tag or a split 32-bit tag; 03: out of range, not applied) and
+queued as ``(name, value)`` for the cycle to apply at its boundary, so the cycle stays the
+single writer.  Addresses are 0-based on the wire; ``one_based`` shifts the configured map
+by one for automation written against 1-based references.  Requests for another unit id get
+exception 0x0B (gateway target failed to respond).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+from typing import TYPE_CHECKING, Any
+
+from pymodbus.constants import ExcCodes
+from pymodbus.datastore import ModbusServerContext
+from pymodbus.server import ModbusTcpServer
+
+from bench_server.core.image import ProcessImage, Table
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+TABLE_OF_FC = {1: Table.COIL, 5: Table.COIL, 15: Table.COIL, 2: Table.DISCRETE_INPUT,
+               3: Table.HOLDING, 6: Table.HOLDING, 16: Table.HOLDING, 22: Table.HOLDING,
+               23: Table.HOLDING, 4: Table.INPUT}  # fmt: skip
+EXC = {0x02: ExcCodes.ILLEGAL_ADDRESS, 0x03: ExcCodes.ILLEGAL_VALUE}
+
+
+class _Context(ModbusServerContext):
+    """Duck-typed pymodbus 3.16 context (``old_simulator`` path) over the image."""
+
+    simdevices: list[Any] = []  # noqa: RUF012 - pymodbus reads it as a class attribute
+    old_simulator = True
+
+    def __init__(self, endpoint: ModbusEndpoint) -> None:  # no super(): it builds SimDevices
+        self.ep = endpoint
+
+    def device_ids(self) -> list[int]:
+        return [self.ep.unit_id]
+
+    async def async_getValues(  # noqa: N802 - pymodbus' name
+        self, device_id: int, func_code: int, address: int, count: int = 1
+    ) -> list[int] | list[bool] | ExcCodes:
+        ep = self.ep
+        if device_id not in (ep.unit_id, 0):
+            ep.exceptions += 1
+            return ExcCodes.GATEWAY_NO_RESPONSE
+        table = TABLE_OF_FC.get(func_code)
+        if table is None:
+            return ExcCodes.ILLEGAL_FUNCTION
+        res = ep.image.read(table, address - ep.offset, count)
+        ep.reads += 1
+        if isinstance(res, int):
+            ep.exceptions += 1
+            return EXC[res]
+        return [bool(v) for v in res] if table in (Table.COIL, Table.DISCRETE_INPUT) else res
+
+    async def async_setValues(  # noqa: N802 - pymodbus' name
+        self, device_id: int, func_code: int, address: int, values: Sequence[int] | Sequence[bool]
+    ) -> ExcCodes | None:
+        ep = self.ep
+        if device_id not in (ep.unit_id, 0):
+            ep.exceptions += 1
+            return ExcCodes.GATEWAY_NO_RESPONSE
+        table = TABLE_OF_FC.get(func_code)
+        if table is None:
+            return ExcCodes.ILLEGAL_FUNCTION
+        res = ep.image.check_write(table, address - ep.offset, [int(v) for v in values])
+        if isinstance(res, int):
+            ep.exceptions += 1
+            return EXC[res]
+        if len(ep.inbox) + len(res) > ep.inbox.maxlen:  # type: ignore[operator]
+            ep.exceptions += 1
+            return ExcCodes.DEVICE_BUSY
+        ep.inbox.extend(res)
+        ep.writes += 1
+        return None
+
+
+class ModbusEndpoint:
+    """The bench PLC's Modbus/TCP server.
+
+    :param image: the process image it serves.
+    :param host: bind address (loopback by default).
+    :param port: TCP port.
+    :param unit_id: the unit (device) id it answers.
+    :param one_based: shift addresses by one (1-based references on the wire).
+    """
+
+    def __init__(
+        self, image: ProcessImage, host: str = "127.0.0.1", port: int = 5020,
+        unit_id: int = 1, one_based: bool = False,
+    ) -> None:  # fmt: skip
+        """Prepare; the socket opens in :meth:`start`."""
+        logging.getLogger("pymodbus").setLevel(logging.ERROR)  # its v4 deprecation notices
+        self.image = image
+        self.unit_id = unit_id
+        self.offset = 1 if one_based else 0
+        self.inbox: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
+        self.reads = self.writes = self.exceptions = 0
+        self.server = ModbusTcpServer(_Context(self), address=(host, port))
+        self._task: Any = None
+
+    async def start(self) -> None:
+        """Listen (raises ``OSError`` if the address cannot be bound)."""
+        try:
+            await self.server.serve_forever(background=True)
+        except RuntimeError as err:
+            raise OSError(f"cannot listen for Modbus/TCP: {err}") from err
+        self._task = True
+
+    def drain(self) -> list[tuple[str, float]]:
+        """Cycle side: the accepted writes since the last cycle, in order."""
+        out = list(self.inbox)
+        self.inbox.clear()
+        return out
+
+    async def close(self) -> None:
+        """Stop serving (idempotent)."""
+        if self._task is not None:
+            self._task = None
+            await self.server.shutdown()  # type: ignore[no-untyped-call]
+
+    def status(self) -> dict[str, int]:
+        """Request counters."""
+        return {"reads": self.reads, "writes": self.writes, "exceptions": self.exceptions}
