@@ -90,6 +90,8 @@ class ModbusEndpoint:
     :param port: TCP port.
     :param unit_id: the unit (device) id it answers.
     :param one_based: shift addresses by one (1-based references on the wire).
+
+    Construct it inside the running event loop (pymodbus binds its server to it).
     """
 
     def __init__(

@@ -1,0 +1,128 @@
+"""Modbus/TCP bad input: garbage, truncated MBAP, over-limit quantities, idle and many clients."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import struct
+import threading
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench_server.core.image import DType, ProcessImage, Table, Tag
+from bench_server.io.modbus_endpoint import ModbusEndpoint
+
+TAGS = [
+    Tag("w_out", Table.INPUT, 0, DType.FLOAT32),
+    Tag("sp", Table.HOLDING, 0, DType.UINT16, writable=True),
+]
+
+
+class Server:
+    """The endpoint on its own event loop thread, for raw-socket clients."""
+
+    def __init__(self) -> None:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = int(s.getsockname()[1])
+        self.loop = asyncio.new_event_loop()
+        self.ready = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        assert self.ready.wait(10)
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self.loop)
+
+        async def boot() -> None:  # pymodbus needs the running loop at construction
+            self.ep = ModbusEndpoint(ProcessImage(TAGS), port=self.port)
+            await self.ep.start()
+
+        self.loop.run_until_complete(boot())
+        self.ready.set()
+        self.loop.run_forever()
+
+    def stop(self) -> None:
+        asyncio.run_coroutine_threadsafe(self.ep.close(), self.loop).result(10)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(10)
+
+
+@pytest.fixture(scope="module")
+def server():
+    srv = Server()
+    yield srv
+    srv.stop()
+
+
+def mbap(tid: int, pdu: bytes, unit: int = 1) -> bytes:
+    return struct.pack(">HHHB", tid, 0, len(pdu) + 1, unit) + pdu
+
+
+def ask(port: int, frame: bytes, timeout: float = 2.0) -> bytes:
+    with socket.create_connection(("127.0.0.1", port), timeout=timeout) as s:
+        s.sendall(frame)
+        try:
+            return s.recv(512)
+        except (TimeoutError, ConnectionResetError):
+            return b""
+
+
+def healthy(port: int) -> bool:
+    reply = ask(port, mbap(7, b"\x04\x00\x00\x00\x02"))
+    return len(reply) == 7 + 2 + 4 and reply[7] == 0x04
+
+
+@pytest.mark.parametrize(
+    "pdu",
+    [
+        b"\x03\x00\x00\x00\x7e",  # 126 registers: over the limit of 125
+        b"\x01\x00\x00\x07\xd1",  # 2001 coils: over the limit of 2000
+        b"\x41",  # unknown function code
+    ],
+)
+def test_undecodable_requests_get_an_exception_response(server: Server, pdu: bytes) -> None:
+    """pymodbus 3.16 answers requests it cannot decode with function 0x80, exception 01.
+
+    (A conformant reply would echo the function code with the high bit and 03 for a
+    quantity over the limit; that is pymodbus' decoder, noted in the README.)
+    """
+    reply = ask(server.port, mbap(1, pdu))
+    assert len(reply) == 9
+    assert reply[7] & 0x80  # an exception response
+    assert reply[8] == 0x01
+    assert healthy(server.port)
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        b"\x00\x01\x00",  # truncated MBAP
+        b"\x00\x01\x00\x00\x00\x06",  # MBAP without unit and PDU
+        b"\x00\x01\x00\x05\x00\x06\x01\x03\x00\x00\x00\x01",  # wrong protocol id
+        b"\x00\x01\x00\x00\xff\xff\x01\x03",  # length far beyond the data
+        bytes(range(256)),  # garbage
+    ],
+)
+def test_garbage_never_stops_the_server(server: Server, frame: bytes) -> None:
+    ask(server.port, frame, timeout=0.5)
+    assert healthy(server.port)
+
+
+def test_idle_clients_and_100_connections(server: Server) -> None:
+    idle = [socket.create_connection(("127.0.0.1", server.port)) for _ in range(100)]
+    try:
+        assert healthy(server.port)  # 100 silent connections do not block service
+    finally:
+        for s in idle:
+            s.close()
+    assert healthy(server.port)
+
+
+@settings(max_examples=60, deadline=None)
+@given(payload=st.binary(min_size=0, max_size=300))
+def test_random_payloads_then_a_good_request(server: Server, payload: bytes) -> None:
+    ask(server.port, payload, timeout=0.2)
+    assert healthy(server.port)
