@@ -1,0 +1,66 @@
+"""The tag map file: shipped defaults load; bad maps are refused with the tag named."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bench_server.config.plc import DEFAULT_TAG_MAP, load_tag_map
+from bench_server.core.errors import ConfigError
+from bench_server.core.image import ProcessImage, Table
+from bench_server.plc.program import PlcInputs
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_shipped_map_equals_the_built_in_one_and_loads() -> None:
+    assert (ROOT / "configs" / "plc_modbus.toml").read_bytes() == DEFAULT_TAG_MAP.read_bytes()
+    tags = {t.name: t for t in load_tag_map()}
+    # every PLC command is a writable tag, every actual value a read-only one
+    for field in PlcInputs.__dataclass_fields__:
+        assert tags[field].writable, field
+    for name in ("w_in_rad_s", "w_out_rad_s", "status_word", "fault_code", "mode"):
+        assert not tags[name].writable
+    assert tags["output_speed_set_rad_s"].maximum == 600.0
+    ProcessImage(list(tags.values()))  # no overlaps
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "map.toml"
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+H = '[tags.a]\ntable = "holding"\naddress = '
+BAD = [
+    (H + '0\ntype = "bool"\n', "tags.a", "does not fit"),
+    (
+        '[tags.a]\ntable = "input"\naddress = 0\ntype = "int16"\nwritable = true\n',
+        "tags.a",
+        "read-only",
+    ),
+    (
+        H + '0\ntype = "float32"\n[tags.b]\ntable = "holding"\naddress = 1\ntype = "int16"\n',
+        "tags",
+        "overlap",
+    ),
+    ('[tags.a]\ntable = "register"\naddress = 0\ntype = "int16"\n', "tags.a.table", "Input should"),
+    (H + '-1\ntype = "int16"\n', "tags.a.address", "greater than"),
+]
+
+
+@pytest.mark.parametrize(("text", "field", "reason"), BAD)
+def test_bad_maps_are_refused(tmp_path: Path, text: str, field: str, reason: str) -> None:
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_tag_map(path)
+    assert info.value.source == str(path)
+    assert info.value.field == field
+    assert reason in info.value.reason
+
+
+def test_image_of_the_default_map_serves_the_right_tables() -> None:
+    img = ProcessImage(load_tag_map())
+    img.publish("w_out_rad_s", 100.0)
+    assert img.read(Table.INPUT, 2, 2) == list(img.tags["w_out_rad_s"].encode(100.0))
