@@ -265,8 +265,14 @@ class BenchServer:
         period jitter is then the wake-up jitter alone, not that of the cycle's work.
         """
         if self.matrix is not None and self.can is not None:
-            status = self.tcu.status(self._w_int, int(self.uds.session))
-            for fid, payload in self.matrix.due(self.t_s, status.__getitem__):
+            status: dict[str, float] = {}
+
+            def value(name: str) -> float:  # built only in cycles that send a frame
+                if not status:
+                    status.update(self.tcu.status(self._w_int, int(self.uds.session)))
+                return status[name]
+
+            for fid, payload in self.matrix.due(self.t_s, value):
                 self.can.send(fid, payload)
         while self._inbox:
             req, fut = self._inbox.popleft()
