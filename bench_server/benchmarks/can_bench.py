@@ -18,6 +18,7 @@ compares with the server's receive counters.
 
 from __future__ import annotations
 
+import itertools
 import json
 import socket
 import subprocess
@@ -95,12 +96,17 @@ def tester(bus: can.BusABC, control: str, n_requests: int, flood_s: float) -> di
     # cyclic TX jitter
     stamps: list[float] = []
     bus_stamps: list[float] = []
+    alive: list[int] = []
     end = time.perf_counter() + 2.0
     while time.perf_counter() < end:
         r = bus.recv(0.05)
         if r is not None and r.arbitration_id == 0x181:
             stamps.append(time.perf_counter())
             bus_stamps.append(r.timestamp)
+            alive.append(r.data[6] >> 4)  # TCU_Speeds.Alive, bits 52..55
+    out["tx_frames"] = len(alive)
+    # a frame lost or sent twice shows as a step of the 4-bit alive counter other than +1
+    out["tx_alive_gaps"] = sum((b - a) % 16 != 1 for a, b in itertools.pairwise(alive))
     d = np.diff(bus_stamps)
     out["tx_period_mean_ms"] = float(d.mean() * 1e3) if d.size else None
     out["tx_jitter"] = _pct(list(np.abs(d - 0.010))) if d.size else _pct([])
