@@ -1,9 +1,9 @@
 """Composition root: builds the bench server from configuration and runs it.
 
 The only module that imports every layer.  Per cycle, in this fixed order (STYLE.md 2.3):
-drain the control inbox -> (PLC scan, ECU step: later issues) -> plant step -> publish
-telemetry.  Endpoints never touch component state: control requests are queued and applied
-by the cycle, which is the single writer.
+cyclic CAN frames -> control inbox -> fieldbus writes (Modbus, OPC UA) -> CAN inbox and UDS
+-> PLC scan -> TCU step -> plant step -> process image, telemetry.  Endpoints never touch
+component state: their requests are queued and applied by the cycle, the single writer.
 """
 
 from __future__ import annotations
@@ -18,10 +18,13 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+from urllib.parse import urlparse
 
 import zmq
 
+from bench_server.config.plc import load_tag_map
 from bench_server.core.errors import ConfigError, PlantDivergedError
+from bench_server.core.image import ProcessImage
 from bench_server.ecu.tcu import Tcu, TcuCommand, TcuParams
 from bench_server.ecu.uds.server import UdsParams, UdsServer
 from bench_server.io.can_endpoint import CanEndpoint, IsoTpChannel
@@ -37,10 +40,12 @@ from bench_server.io.control import (
     Status,
     Stop,
 )
+from bench_server.io.modbus_endpoint import ModbusEndpoint
 from bench_server.io.socketcand import SocketcandServer
 from bench_server.io.telemetry import Publisher
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs, PlantOutputs
+from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, Plc, PlcInputs, PlcParams
 from bench_server.runtime import realtime
 from bench_server.runtime.clock import MonotonicClock
 from bench_server.runtime.cycle import CycleRunner, drive
@@ -50,6 +55,7 @@ from bench_server.runtime.timing_log import TimingLog, summary
 
 if TYPE_CHECKING:
     from bench_server.config.schema import BenchConfig
+    from bench_server.core.image import Tag
     from bench_server.plant.bench import BenchParams
 
 
@@ -64,7 +70,11 @@ class BenchServer:
     can: CanEndpoint | None = None
     matrix: CanMatrix | None = None
     bridge: SocketcandServer | None = None
+    image: ProcessImage | None = None
+    fieldbus: list[Any] = field(default_factory=list)
     inputs: PlantInputs = field(init=False)
+    plc: Plc = field(init=False)
+    plc_in: PlcInputs = field(init=False)
     tcu: Tcu = field(init=False)
     uds: UdsServer = field(init=False)
     isotp: IsoTpChannel | None = None
@@ -115,14 +125,40 @@ class BenchServer:
         # the manual command source until CAN command frames arrive (no timeout before them)
         self.tcu.manual(TcuCommand(self._gear_pressures(st.gear), st.pump_on))
         self._w_int = tr.shaft_names.index(tc.intermediate_shaft)
+        pc = self.cfg.plc
+        self.plc = Plc(
+            PlcParams(
+                **{
+                    f: getattr(pc, f)
+                    for f in PlcParams.__dataclass_fields__
+                    if f != "heartbeat_on_first_change"
+                },
+                heartbeat_on_first_change=pc.heartbeat_arm == "first_change",
+            ),
+            oil_c=pc.oil_ambient_c,
+        )
+        # the bench starts in the [start] state: powered, guard closed, drives as configured
+        self.plc_in = PlcInputs(
+            power_on=True,
+            pump_on=st.pump_on,
+            guard_closed=True,
+            drives_enable=st.drives_enabled,
+            input_torque_set_nm=st.input_torque_nm,
+            output_speed_set_rad_s=st.output_speed_rad_s,
+        )
+        po = self.plc.start(0.0, self.plc_in)
         self.inputs = PlantInputs(
             (0.0,) * len(tr.element_names),
-            st.pump_on,
-            st.drives_enabled,
-            st.input_torque_nm,
-            st.output_speed_rad_s,
+            po.pump_on,
+            po.drives_enabled,
+            po.input_torque_set_nm,
+            po.output_speed_set_rad_s,
         )
         self.plant.reset(st.gear, st.output_speed_rad_s, st.hold_pressure_bar)
+        if self.image is not None:
+            self._image_inputs = [n for n in self.image.tags if n in INPUT_NAMES]
+            self._image_values = [n for n in self.image.tags if n in VALUE_NAMES]
+            self._publish_image()
 
     # -- control -----------------------------------------------------------------------
     def _gear_pressures(self, gear: str | None) -> tuple[float, ...]:
@@ -163,34 +199,31 @@ class BenchServer:
             pressures = self._gear_pressures(req.gear)
             self.plant.reset(req.gear, req.output_speed_rad_s, self.cfg.start.hold_pressure_bar)
             self._set_command(pressures)
-            self.inputs = replace(self.inputs, output_speed_set_rad_s=req.output_speed_rad_s)
+            self.plc_in.output_speed_set_rad_s = req.output_speed_rad_s
+            self.plc.speed_sp = req.output_speed_rad_s if self.plc.drives_on else 0.0
+            self.inputs = replace(self.inputs, output_speed_set_rad_s=self.plc.speed_sp)
         elif isinstance(req, SetParam):
-            self.inputs = self._set(req.name, req.value)
+            self._set(req.name, req.value)
         elif isinstance(req, InjectFault):
             raise ValueError(f"unknown fault {req.fault!r}: no faults are available yet")  # noqa: TRY004
         return self.status()
 
-    def _set(self, name: str, value: float | bool | str) -> PlantInputs:
-        inp = self.inputs
+    def _set(self, name: str, value: float | bool | str) -> None:
         numeric = isinstance(value, int | float) and not isinstance(value, bool)
-        if name == "input_torque_nm" or name == "output_speed_rad_s":
-            if not numeric or not math.isfinite(float(value)):
-                raise ValueError(f"{name} needs a finite number, got {value!r}")
-            if name == "input_torque_nm":
-                return replace(inp, input_torque_set_nm=float(value))
-            return replace(inp, output_speed_set_rad_s=float(value))
-        if name == "pump_on" or name == "drives_enabled":
-            if not isinstance(value, bool):
+        plc_name = _PLC_ALIASES.get(name, name.removeprefix("plc."))
+        if plc_name in INPUT_NAMES and (name.startswith("plc.") or name in _PLC_ALIASES):
+            kind = PlcInputs.__dataclass_fields__[plc_name].type
+            if kind == "bool" and not isinstance(value, bool):
                 raise ValueError(f"{name} needs true or false, got {value!r}")
-            if name == "pump_on":
-                self._set_command(pump=value)
-                return inp
-            return replace(inp, drives_enabled=value)
+            if kind != "bool" and (not numeric or not math.isfinite(float(value))):
+                raise ValueError(f"{name} needs a finite number, got {value!r}")
+            self._plc_write(plc_name, float(value))
+            return
         if name == "gear":
             if not isinstance(value, str):
                 raise ValueError(f"gear needs a gear name or 'none', got {value!r}")
             self._set_command(self._gear_pressures(None if value == "none" else value))
-            return inp
+            return
         if name.startswith("pressure_bar."):
             el = name.split(".", 1)[1]
             names = self.params.train.element_names
@@ -203,11 +236,29 @@ class BenchServer:
             pressures = list(cmd.pressure_bar if cmd else (0.0,) * len(names))
             pressures[names.index(el)] = float(value)
             self._set_command(tuple(pressures))
-            return inp
+            return
         raise ValueError(
             f"unknown parameter {name!r}; settable: input_torque_nm, output_speed_rad_s, "
-            "pump_on, drives_enabled, gear, pressure_bar.<element>"
+            "pump_on, drives_enabled, gear, pressure_bar.<element>, "
+            f"plc.<{'|'.join(INPUT_NAMES)}>"
         )
+
+    def _plc_write(self, name: str, value: float) -> None:
+        """Apply one command to the PLC inputs (fieldbus and control: validated before)."""
+        kind = PlcInputs.__dataclass_fields__[name].type
+        v: float | int | bool = (
+            value != 0.0 if kind == "bool" else int(value) if kind == "int" else float(value)
+        )
+        setattr(self.plc_in, name, v)
+
+    def _publish_image(self) -> None:
+        image = self.image
+        assert image is not None
+        vals = self.plc.values(self.plc_in, self.last)
+        for n in self._image_values:
+            image.publish(n, vals[n])
+        for n in self._image_inputs:
+            image.publish(n, float(getattr(self.plc_in, n)))
 
     def status(self) -> dict[str, Any]:
         """State of the server for the ``status`` command and the exit summary."""
@@ -237,6 +288,15 @@ class BenchServer:
                 "drives_enabled": self.inputs.drives_enabled,
                 "input_torque_nm": self.inputs.input_torque_set_nm,
                 "output_speed_rad_s": self.inputs.output_speed_set_rad_s,
+            },
+            "plc": {
+                "mode": self.plc.mode.name,
+                "fault": self.plc.fault.name,
+                "status_word": self.plc.status_word(self.plc_in, out),
+                "oil_temperature_c": self.plc.oil_c,
+                "heartbeat_watched": self.plc.watching,
+                "commands": vars(self.plc_in).copy(),
+                "fieldbus": {type(ep).__name__: ep.status() for ep in self.fieldbus},
             },
             "tcu": {
                 "gear": self.tcu.gear,
@@ -282,6 +342,9 @@ class BenchServer:
                 fut.set_result(self._apply(req))
             except ValueError as err:
                 fut.set_exception(err)
+        for ep in self.fieldbus:
+            for tag, v in ep.drain():  # validated against the tag map by the endpoint
+                self._plc_write(tag, v)
         t = self.t_s
         iso = self.isotp
         if self.can is not None and iso is not None:
@@ -314,13 +377,22 @@ class BenchServer:
                     bool(values.get("pump_enable", 1.0)),
                     int(values.get("eol_mode", 1.0)),
                 )
+        po = self.plc.scan(t, self.plc_in, self.last)
         valves, pump = self.tcu.step(t, command, self.last)
-        self.inputs = replace(self.inputs, valve_command_ma=valves, pump_on=pump)
+        self.inputs = PlantInputs(
+            valves,
+            pump and po.pump_on,
+            po.drives_enabled,
+            po.input_torque_set_nm,
+            po.output_speed_set_rad_s,
+        )
         if not self.paused:
             out = self.plant.step(self.inputs)
             if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
                 raise PlantDivergedError(f"plant state not finite in cycle {k}")
             self.last = out
+        if self.image is not None:
+            self._publish_image()
         if iso is not None:
             iso.process()
         self.t_s = t + self.params.cycle_s
@@ -386,6 +458,39 @@ async def _cancel_all(tasks: list[asyncio.Task[None]], grace_s: float) -> None:
     for t in tasks:
         if t.done() and not t.cancelled() and t.exception() is not None:
             print(f"bench-server: task {t.get_name()} failed: {t.exception()}", file=sys.stderr)
+
+
+#: control ``set_param`` names kept from before the PLC, now PLC commands
+_PLC_ALIASES = {
+    "input_torque_nm": "input_torque_set_nm",
+    "output_speed_rad_s": "output_speed_set_rad_s",
+    "pump_on": "pump_on",
+    "drives_enabled": "drives_enable",
+}
+
+
+def build_image(cfg: BenchConfig, config_path: str | None) -> tuple[ProcessImage, list[Tag]]:
+    """Load the tag map and check its names against the PLC's commands and values.
+
+    :raises ConfigError: naming the file, the tag and the reason.
+    """
+    file = cfg.plc.tag_map_file
+    path = None
+    if file is not None:
+        path = (Path(config_path).parent if config_path else Path.cwd()) / file
+    tags = load_tag_map(path)
+    where = str(path) if path is not None else "built-in plc_modbus.toml"
+    for t in tags:
+        if t.name not in INPUT_NAMES and t.name not in VALUE_NAMES:
+            raise ConfigError(
+                where,
+                f"tags.{t.name}",
+                "not a PLC command or value; commands: "
+                f"{', '.join(INPUT_NAMES)}; values: {', '.join(VALUE_NAMES)}",
+            )
+        if t.writable and t.name not in INPUT_NAMES:
+            raise ConfigError(where, f"tags.{t.name}", "an actual value cannot be writable")
+    return ProcessImage(tags), tags
 
 
 #: TCU value names the matrix may map (per element where marked)
@@ -503,7 +608,8 @@ async def _serve(
     closers: list[Any] = [can_ep.close] if can_ep is not None else []
     try:
         matrix = build_matrix(cfg, params, config_path) if can_ep is not None else None
-        server = BenchServer(cfg, params, plant, can=can_ep, matrix=matrix)
+        image, _tags = build_image(cfg, config_path)
+        server = BenchServer(cfg, params, plant, can=can_ep, matrix=matrix, image=image)
     except BaseException:
         for close in closers:
             close()
@@ -562,6 +668,40 @@ async def _serve(
                 "effective": True,
                 "detail": f"{cfg.can.interface}:{cfg.can.channel}, UDS "
                 f"0x{cfg.uds.request_id:03X} -> 0x{cfg.uds.response_id:03X}",
+            }
+        if cfg.modbus.enabled:
+            mc = cfg.modbus
+            modbus = ModbusEndpoint(image, mc.host, mc.port, mc.unit_id, mc.one_based)
+            try:
+                await modbus.start()
+            except OSError as err:
+                raise ConfigError("configuration", "modbus.port", str(err)) from err
+            async_closers.append(modbus.close)
+            server.fieldbus.append(modbus)
+            options["modbus"] = {
+                "effective": True,
+                "detail": f"tcp://{mc.host}:{modbus.port} unit {mc.unit_id}, "
+                f"{'1' if mc.one_based else '0'}-based, {len(image.tags)} tags",
+            }
+        if cfg.opcua.enabled:
+            from bench_server.io.opcua_endpoint import OpcUaEndpoint  # 1.5 s of imports + init
+
+            oc = cfg.opcua
+            try:
+                opcua = OpcUaEndpoint(image, oc.endpoint, oc.namespace_uri)
+            except ValueError as err:
+                raise ConfigError("configuration", "opcua.endpoint", str(err)) from err
+            async_closers.append(opcua.close)
+            try:
+                await opcua.start()
+            except OSError as err:
+                raise ConfigError("configuration", "opcua.endpoint", str(err)) from err
+            server.fieldbus.append(opcua)
+            host = urlparse(oc.endpoint).hostname
+            options["opcua"] = {
+                "effective": True,
+                "detail": f"opc.tcp://{host}:{opcua.port} ns {oc.namespace_uri!r} "
+                f"(ns={opcua.ns}), node ids s=<tag>",
             }
         report(options)
         for sig in (signal.SIGINT, signal.SIGTERM):

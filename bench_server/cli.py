@@ -50,6 +50,10 @@ RUN_OPTIONS: tuple[tuple[str, str, str], ...] = (
     ("--socketcand-port", "socketcand_port", "socketcand.port"),
     ("--can-interface", "can_interface", "can.interface"),
     ("--can-channel", "can_channel", "can.channel"),
+    ("--modbus-port", "modbus_port", "modbus.port"),
+    ("--no-modbus", "no_modbus", "modbus.enabled"),
+    ("--opcua-endpoint", "opcua_endpoint", "opcua.endpoint"),
+    ("--no-opcua", "no_opcua", "opcua.enabled"),
 )
 
 #: friction set-up options: (flag, dotted config field, help)
@@ -368,6 +372,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--socketcand-port", type=int, metavar="PORT", help="socketcand TCP port")
     run.add_argument("--can-interface", metavar="NAME", help="python-can interface")
     run.add_argument("--can-channel", metavar="NAME", help="python-can channel, e.g. vcan0")
+    run.add_argument("--modbus-port", type=int, metavar="PORT", help="Modbus/TCP port; 0 = any")
+    run.add_argument("--no-modbus", action="store_const", const=False, help="no Modbus server")
+    run.add_argument("--opcua-endpoint", metavar="URL", help="OPC UA endpoint URL")
+    run.add_argument("--no-opcua", action="store_const", const=False, help="no OPC UA server")
     run.set_defaults(func=_cmd_run)
 
     tr = sub.add_parser("timing-report", help="statistics and figures of a timing log")

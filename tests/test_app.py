@@ -90,12 +90,13 @@ def test_work_order_inbox_then_plant_then_publish(params: BenchParams) -> None:
     server._inbox.append((SetParam(cmd="set_param", name="input_torque_nm", value=80.0), fut))
     calls.clear()
     server.cycle(0)  # index 0 publishes a plant message (decimation 10)
-    # the request was applied before the plant stepped, and telemetry came last
-    assert calls == ["step:80", "publish:plant"]
-    assert fut.result()["inputs"]["input_torque_nm"] == 80.0
+    # the request reached the PLC before its scan; the plant stepped; telemetry came last
+    assert fut.result()["plc"]["commands"]["input_torque_set_nm"] == 80.0
+    assert calls == ["step:50", "publish:plant"]  # first scan at t = 0: no ramp time yet
     calls.clear()
     server.cycle(1)  # no request, no plant message at index 1
-    assert calls == ["step:80"]
+    ramp = load_config().plc.torque_ramp_nm_s * params.cycle_s
+    assert calls == [f"step:{50 + ramp:g}"]  # the PLC ramps the set point towards 80
     loop.close()
 
 
@@ -141,6 +142,8 @@ def test_plant_failure_stops_with_exit_1_and_flushed_log(
         update={
             "telemetry": replace_model(cfg.telemetry, enabled=False),
             "control": replace_model(cfg.control, enabled=False),
+            "modbus": replace_model(cfg.modbus, port=0),
+            "opcua": replace_model(cfg.opcua, endpoint="opc.tcp://127.0.0.1:0"),
         }
     )
     log = tmp_path / "t.bstl"
@@ -163,7 +166,8 @@ def _spawn(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
         [
             sys.executable, "-m", "bench_server", "run",
             "--timing-log", str(tmp_path / "t.bstl"),
-            "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*", *extra,
+            "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
+            "--modbus-port", "0", "--opcua-endpoint", "opc.tcp://127.0.0.1:0", *extra,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -233,7 +237,7 @@ def test_sigterm_flushes_the_log_and_exits_0_with_a_slow_subscriber(
     req.send_json({"cmd": "set_param", "name": "input_torque_nm", "value": 60.0})
     rep = req.recv_json()
     assert rep["ok"] is True
-    assert rep["result"]["inputs"]["input_torque_nm"] == 60.0
+    assert rep["result"]["plc"]["commands"]["input_torque_set_nm"] == 60.0  # PLC ramps it
     time.sleep(1.5)
     req.send_json({"cmd": "status"})
     status = req.recv_json()["result"]

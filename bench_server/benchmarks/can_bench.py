@@ -164,6 +164,8 @@ def run_virtual(n_requests: int, flood_s: float) -> dict[str, Any]:
         "control.endpoint": (control, "bench"),
         "telemetry.enabled": (False, "bench"),
         "socketcand.enabled": (False, "bench"),
+        "modbus.port": (0, "bench"),
+        "opcua.enabled": (False, "bench"),
     }
     cfg = load_config(None, over)
     params = load_bench_params(cfg)
@@ -197,7 +199,8 @@ def run_socketcand(n_requests: int, flood_s: float) -> dict[str, Any]:
         log = str(Path(tmp) / "t.bstl")
         proc = subprocess.Popen(
             [sys.executable, "-m", "bench_server", "run", "--timing-log", log,
-             "--socketcand-port", str(port), "--control", control, "--telemetry", "tcp://127.0.0.1:*"],
+             "--socketcand-port", str(port), "--control", control, "--telemetry", "tcp://127.0.0.1:*",
+             "--modbus-port", "0", "--no-opcua"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert proc.stderr is not None

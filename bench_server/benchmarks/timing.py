@@ -112,6 +112,10 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
                 update={"enabled": True, "endpoint": f"tcp://127.0.0.1:{port}"}
             ),
             "control": cfg.control.model_copy(update={"endpoint": "tcp://127.0.0.1:*"}),
+            # the fieldbus servers run (idle) as in the default server, on free ports
+            "modbus": cfg.modbus.model_copy(update={"port": 0}),
+            "opcua": cfg.opcua.model_copy(update={"endpoint": "opc.tcp://127.0.0.1:0"}),
+            "socketcand": cfg.socketcand.model_copy(update={"port": 0}),
         }
     )
     notes: list[str] = []

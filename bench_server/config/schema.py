@@ -17,6 +17,9 @@ from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 from bench_server.config.server import (
     CanConfig,
     ControlConfig,
+    ModbusConfig,
+    OpcUaConfig,
+    PlcConfig,
     RuntimeConfig,
     SocketcandConfig,
     StartConfig,
@@ -201,6 +204,9 @@ class BenchConfig(_Model):
     socketcand: SocketcandConfig = Field(SocketcandConfig(), description="CAN over TCP")
     uds: UdsConfig = Field(UdsConfig(), description="UDS diagnostics")
     tcu: TcuConfig = Field(TcuConfig(), description="TCU calibration and identification")
+    plc: PlcConfig = Field(PlcConfig(), description="bench PLC")
+    modbus: ModbusConfig = Field(ModbusConfig(), description="Modbus/TCP server of the PLC")
+    opcua: OpcUaConfig = Field(OpcUaConfig(), description="OPC UA server of the PLC")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

@@ -205,3 +205,53 @@ class SocketcandConfig(_Model):
     enabled: bool = Field(True, description="serve the CAN bus over the socketcand protocol")
     host: str = Field("127.0.0.1", description="bind address (loopback)")
     port: int = Field(29536, ge=0, le=65535, description="TCP port; 0 = any free port")
+
+
+class PlcConfig(_Model):
+    """The bench PLC: tag map, watchdog, ramps and interlock limits."""
+
+    tag_map_file: str | None = Field(
+        None, description="tag map TOML, relative to this file; null = built-in plc_modbus.toml"
+    )
+    heartbeat_timeout_s: float = Field(
+        1.0, gt=0.0, le=60.0, description="the heartbeat tag must change within this time"
+    )
+    heartbeat_arm: Literal["first_change", "always"] = Field(
+        "first_change",
+        description="watch the heartbeat from its first change (a bench without automation "
+        "keeps running) or always (no READY without a live heartbeat)",
+    )
+    speed_ramp_rad_s2: float = Field(200.0, gt=0.0, description="output speed set-point ramp")
+    torque_ramp_nm_s: float = Field(1000.0, gt=0.0, description="input torque set-point ramp")
+    stop_ramp_rad_s2: float = Field(400.0, gt=0.0, description="output speed ramp of a safe stop")
+    zero_speed_rad_s: float = Field(1.0, gt=0.0, description="below this the drives switch off")
+    max_input_speed_rad_s: float = Field(700.0, gt=0.0, description="input overspeed interlock")
+    max_output_speed_rad_s: float = Field(600.0, gt=0.0, description="output overspeed interlock")
+    max_input_torque_nm: float = Field(400.0, gt=0.0, description="input overtorque interlock")
+    max_output_torque_nm: float = Field(3000.0, gt=0.0, description="output overtorque interlock")
+    torque_debounce_s: float = Field(
+        0.05, ge=0.0, description="overtorque must last this long to trip (shift peaks do not)"
+    )
+    max_oil_temperature_c: float = Field(120.0, description="oil temperature interlock (degC)")
+    oil_ambient_c: float = Field(40.0, description="oil temperature at rest (degC)")
+    oil_capacity_j_k: float = Field(20_000.0, gt=0.0, description="heat capacity of the oil")
+    oil_time_constant_s: float = Field(600.0, gt=0.0, description="oil cooling time constant")
+    at_speed_tolerance_rad_s: float = Field(2.0, gt=0.0, description="'at speed' status band")
+
+
+class ModbusConfig(_Model):
+    """Modbus/TCP server of the PLC's tag map."""
+
+    enabled: bool = Field(True, description="serve Modbus/TCP")
+    host: str = Field("127.0.0.1", description="bind address (loopback)")
+    port: int = Field(5020, ge=0, le=65535, description="TCP port; 0 = any free port")
+    unit_id: int = Field(1, ge=1, le=247, description="unit (device) id answered")
+    one_based: bool = Field(False, description="1-based addresses on the wire")
+
+
+class OpcUaConfig(_Model):
+    """OPC UA server of the same tag map."""
+
+    enabled: bool = Field(True, description="serve OPC UA")
+    endpoint: str = Field("opc.tcp://127.0.0.1:4840", description="endpoint URL (loopback)")
+    namespace_uri: str = Field("urn:bench-server:plc", description="namespace of the tag nodes")

@@ -174,6 +174,8 @@ class ProcessImage:
         t = self.tags[name]
         try:
             words = t.encode(value)
+        except OverflowError:  # beyond float32: saturate
+            words = t.encode(math.copysign(math.inf, value))
         except ValueError:
             lo, hi = LIMITS.get(t.dtype, (0, 0))
             words = t.encode(max(lo, min(hi, round(value / t.scale))) * t.scale)

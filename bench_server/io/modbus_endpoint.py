@@ -116,6 +116,12 @@ class ModbusEndpoint:
             raise OSError(f"cannot listen for Modbus/TCP: {err}") from err
         self._task = True
 
+    @property
+    def port(self) -> int:
+        """The TCP port listened on (the configured one, or the one picked for port 0)."""
+        sockets = getattr(self.server.transport, "sockets", None) or ()
+        return int(sockets[0].getsockname()[1]) if sockets else 0
+
     def drain(self) -> list[tuple[str, float]]:
         """Cycle side: the accepted writes since the last cycle, in order."""
         out = list(self.inbox)

@@ -15,8 +15,9 @@ READY         STANDBY      not ``pump_on`` or not ``guard_closed``
 READY         RUNNING      ``drives_enable`` and armed: after a fault or an e-stop the
                            enable must be seen off once (no restart by the reset alone)
 RUNNING       READY        not ``drives_enable`` and the output speed ramped to zero
-RUNNING       FAULT        an interlock trips (overspeed in/out, overtorque in/out, oil
-                           temperature, guard opened) or the heartbeat is lost
+RUNNING       FAULT        an interlock trips (overspeed in/out, overtorque in/out for
+                           longer than ``torque_debounce_s``, oil temperature, guard
+                           opened) or the heartbeat is lost
 READY         FAULT        the heartbeat is lost
 ============  ===========  ==============================================================
 
@@ -27,7 +28,10 @@ speed is below ``zero_speed_rad_s``, then they are switched off.  The fault code
 until reset.  The oil pump follows ``pump_on`` except in ESTOP.
 
 The heartbeat tag must change within ``heartbeat_timeout_s`` while the PLC is READY or
-RUNNING; otherwise the PLC faults with ``HEARTBEAT``.
+RUNNING; otherwise the PLC faults with ``HEARTBEAT``.  With ``heartbeat_on_first_change``
+the watchdog arms at the first change of the tag (an automation announcing itself) and
+stays armed: a bench nobody drives over the fieldbus keeps running, one whose automation
+stops beating stops safely.
 
 Oil temperature is a first-order model driven by the friction losses:
 ``dT/dt = (P_loss / C) - (T - T_amb) / tau``.
@@ -85,8 +89,10 @@ class PlcParams:
     max_output_speed_rad_s: float = 600.0
     max_input_torque_nm: float = 400.0
     max_output_torque_nm: float = 3000.0
+    torque_debounce_s: float = 0.05
     max_oil_temperature_c: float = 120.0
     heartbeat_timeout_s: float = 1.0
+    heartbeat_on_first_change: bool = False
     oil_ambient_c: float = 40.0
     oil_capacity_j_k: float = 20_000.0
     oil_time_constant_s: float = 600.0
@@ -133,9 +139,55 @@ class Plc:
     _prev_reset: bool = False
     _t: float | None = None
     _armed: bool = True
+    _watching: bool | None = None
+    _over_since: float | None = None
     drives_on: bool = False
 
-    def _interlock(self, out: PlantOutputs | None) -> Fault:
+    def start(self, t_s: float, cmd: PlcInputs) -> PlcOutputs:
+        """Bring the PLC into the start state ``cmd`` asks for, set points without ramps.
+
+        Scans at ``t_s`` until the mode settles (OFF -> STANDBY -> READY -> RUNNING at most);
+        if it ends RUNNING the set points are taken over at once: the plant was reset into
+        that operating point.
+        """
+        for _ in range(4):
+            before = self.mode
+            self.scan(t_s, cmd, None)
+            if self.mode == before:
+                break
+        if self.mode == Mode.RUNNING:
+            self.speed_sp = cmd.output_speed_set_rad_s
+            self.torque_sp = cmd.input_torque_set_nm
+            self.drives_on = True
+        return PlcOutputs(
+            self.drives_on, cmd.pump_on and self.mode != Mode.ESTOP, self.torque_sp, self.speed_sp
+        )
+
+    @property
+    def watching(self) -> bool:
+        """Whether the heartbeat watchdog is armed."""
+        return bool(self._watching) or not self.p.heartbeat_on_first_change
+
+    def values(self, cmd: PlcInputs, out: PlantOutputs | None) -> dict[str, float]:
+        """Return the PLC's actual values by tag name (the read-only side of the image)."""
+        m = self.mode
+        return {
+            "status_word": float(self.status_word(cmd, out)),
+            "w_in_rad_s": out.w_in_rad_s if out else 0.0,
+            "w_out_rad_s": out.w_out_rad_s if out else 0.0,
+            "t_in_nm": out.t_in_nm if out else 0.0,
+            "t_out_nm": out.t_out_nm if out else 0.0,
+            "oil_temperature_c": self.oil_c,
+            "fault_code": float(self.fault),
+            "mode": float(m),
+            "ready": float(m in (Mode.READY, Mode.RUNNING)),
+            "running": float(m == Mode.RUNNING),
+            "drives_on": float(self.drives_on),
+            "speed_sp_rad_s": self.speed_sp,
+            "torque_sp_nm": self.torque_sp,
+        }
+
+    def _interlock(self, t_s: float, out: PlantOutputs | None) -> Fault:
         p = self.p
         if out is None:
             return Fault.NONE
@@ -143,10 +195,18 @@ class Plc:
             return Fault.OVERSPEED_IN
         if abs(out.w_out_rad_s) > p.max_output_speed_rad_s:
             return Fault.OVERSPEED_OUT
+        over = Fault.NONE
         if abs(out.t_in_nm) > p.max_input_torque_nm:
-            return Fault.OVERTORQUE_IN
-        if abs(out.t_out_nm) > p.max_output_torque_nm:
-            return Fault.OVERTORQUE_OUT
+            over = Fault.OVERTORQUE_IN
+        elif abs(out.t_out_nm) > p.max_output_torque_nm:
+            over = Fault.OVERTORQUE_OUT
+        if over == Fault.NONE:
+            self._over_since = None
+        else:  # a shaft torque peak (a shift) shorter than the debounce is no fault
+            if self._over_since is None:
+                self._over_since = t_s
+            if t_s - self._over_since >= p.torque_debounce_s:
+                return over
         if self.oil_c > p.max_oil_temperature_c:
             return Fault.OIL_TEMPERATURE
         return Fault.NONE
@@ -168,9 +228,10 @@ class Plc:
                 - (self.oil_c - p.oil_ambient_c) / p.oil_time_constant_s
             )
         if self._last_beat is None or cmd.heartbeat != self._last_beat:
+            self._watching = self._last_beat is not None or bool(self._watching)
             self._last_beat = cmd.heartbeat
             self._beat_t = t_s
-        beat_ok = t_s - self._beat_t <= p.heartbeat_timeout_s
+        beat_ok = not self.watching or t_s - self._beat_t <= p.heartbeat_timeout_s
         reset_edge = cmd.reset and not self._prev_reset
         self._prev_reset = cmd.reset
         if not cmd.drives_enable:
@@ -182,7 +243,7 @@ class Plc:
             if reset_edge:
                 self.mode, self.fault = Mode.STANDBY, Fault.NONE
         elif m == Mode.FAULT:
-            if reset_edge and self._interlock(out) == Fault.NONE and beat_ok:
+            if reset_edge and self._interlock(t_s, out) == Fault.NONE and beat_ok:
                 self.mode, self.fault = Mode.STANDBY, Fault.NONE
         elif m == Mode.OFF:
             if cmd.power_on:
@@ -200,7 +261,7 @@ class Plc:
             elif cmd.drives_enable and self._armed:
                 self.mode = Mode.RUNNING
         elif m == Mode.RUNNING:
-            trip = self._interlock(out)
+            trip = self._interlock(t_s, out)
             if not cmd.guard_closed:
                 trip = Fault.GUARD_OPEN
             if not beat_ok:
@@ -241,7 +302,9 @@ class Plc:
         w |= ST_PUMP if cmd.pump_on and m != Mode.ESTOP else 0
         w |= (
             ST_HEARTBEAT
-            if self._t is not None and self._t - self._beat_t <= self.p.heartbeat_timeout_s
+            if self.watching
+            and self._t is not None
+            and self._t - self._beat_t <= self.p.heartbeat_timeout_s
             else 0
         )
         tol = self.p.at_speed_tolerance_rad_s
@@ -254,3 +317,11 @@ def _ramp(value: float, target: float, step: float) -> float:
     if target > value:
         return min(target, value + step)
     return max(target, value - step)
+
+
+#: tag names of the PLC's commands (writable) and of its actual values (read-only)
+INPUT_NAMES: tuple[str, ...] = tuple(PlcInputs.__dataclass_fields__)
+VALUE_NAMES: tuple[str, ...] = (
+    "status_word", "w_in_rad_s", "w_out_rad_s", "t_in_nm", "t_out_nm", "oil_temperature_c",
+    "fault_code", "mode", "ready", "running", "drives_on", "speed_sp_rad_s", "torque_sp_nm",
+)  # fmt: skip

@@ -136,7 +136,8 @@ def test_malformed_isotp_is_ignored(data: bytes) -> None:
 
 def test_a_failing_listener_stops_the_server(tmp_path) -> None:
     channel = f"dead-{uuid.uuid4().hex}"
-    off = {"telemetry.enabled": (False, "t"), "control.enabled": (False, "t")}
+    off = {"telemetry.enabled": (False, "t"), "control.enabled": (False, "t"),
+           "modbus.port": (0, "t"), "opcua.enabled": (False, "t")}  # fmt: skip
     cfg = load_config(
         None, {"can.channel": (channel, "t"), "socketcand.enabled": (False, "t"), **off}
     )
@@ -176,7 +177,8 @@ def test_burst_of_10000_frames_per_second(tmp_path) -> None:
     control = f"tcp://127.0.0.1:{port}"
     cfg = load_config(None, {"can.channel": (channel, "t"), "telemetry.enabled": (False, "t"),
                              "control.endpoint": (control, "t"), "socketcand.enabled": (False, "t"),
-                             "can.rx_queue_frames": (64, "t")})  # fmt: skip
+                             "can.rx_queue_frames": (64, "t"), "modbus.port": (0, "t"),
+                             "opcua.enabled": (False, "t")})  # fmt: skip
     status: dict = {}
 
     def flood() -> None:

@@ -140,6 +140,10 @@ def test_a_differently_laid_out_dbc_needs_only_configuration(tmp_path: Path) -> 
         f'endpoint = "tcp://127.0.0.1:{_port()}"',
         "[telemetry]",
         "enabled = false",
+        "[modbus]",
+        "port = 0",
+        "[opcua]",
+        "enabled = false",
     ]
     cfg_file.write_text("\n".join(lines) + "\n")
     cfg = load_config(cfg_file)

@@ -50,7 +50,7 @@ def start_server(tmp_path: Path, port: int) -> subprocess.Popen[str]:
     server = subprocess.Popen(
         [sys.executable, "-m", "bench_server", "run", "--timing-log", str(tmp_path / "t.bstl"),
          "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
-         "--socketcand-port", str(port)],
+         "--socketcand-port", str(port), "--modbus-port", "0", "--no-opcua"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert server.stderr is not None

@@ -154,6 +154,8 @@ def test_udsoncan_client_over_isotp(tmp_path) -> None:
             "can.channel": (channel, "test"),
             "control.endpoint": (control, "test"),
             "telemetry.enabled": (False, "test"),
+            "modbus.port": (0, "test"),
+            "opcua.enabled": (False, "test"),
         },
     )
     params = load_bench_params(cfg)

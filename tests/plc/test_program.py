@@ -130,6 +130,10 @@ def test_interlocks_trip_a_safe_stop(out: PlantOutputs, fault: Fault) -> None:
     c = Clock()
     plc, cmd = running(c)
     c.scan(plc, cmd, plant(), n=600)
+    torque = fault in (Fault.OVERTORQUE_IN, Fault.OVERTORQUE_OUT)
+    if torque:  # debounced: one scan short of the debounce time still runs
+        c.scan(plc, cmd, out, n=round(plc.p.torque_debounce_s / DT))
+        assert plc.mode == Mode.RUNNING
     res = c.scan(plc, cmd, out)
     assert plc.mode == Mode.FAULT
     assert plc.fault == fault
@@ -235,3 +239,56 @@ def test_fault_reset_does_not_restart_the_drives() -> None:
     assert plc.mode == Mode.READY
     assert not res.drives_enabled
     assert PlcParams().heartbeat_timeout_s == 1.0
+
+
+def test_a_torque_peak_shorter_than_the_debounce_is_no_fault() -> None:
+    c = Clock()
+    plc, cmd = running(c)
+    for _ in range(5):  # five shift-like peaks of 40 ms, 100 ms apart
+        c.scan(plc, cmd, plant(t_in=900.0), n=40)
+        c.scan(plc, cmd, plant(), n=60)
+    assert plc.mode == Mode.RUNNING
+    plc0 = Plc(replace(PlcParams(), torque_debounce_s=0.0))  # no debounce: the first trips
+    c0 = Clock()
+    c0.scan(plc0, cmd, plant(), n=3)
+    c0.scan(plc0, cmd, plant(t_in=900.0))
+    assert plc0.fault == Fault.OVERTORQUE_IN
+
+
+def test_heartbeat_armed_by_its_first_change() -> None:
+    c = Clock()
+    plc = Plc(replace(PlcParams(), heartbeat_on_first_change=True))
+    cmd = PlcInputs(drives_enable=True, output_speed_set_rad_s=50.0)
+    c.scan(plc, cmd, plant(), n=3, beat=False)
+    assert plc.mode == Mode.RUNNING
+    c.scan(plc, cmd, plant(), n=5000, beat=False)  # nobody beats: not watched, keeps running
+    assert plc.mode == Mode.RUNNING
+    assert not plc.watching
+    assert not plc.status_word(cmd, plant()) & 0x40
+    c.scan(plc, cmd, plant(), n=10)  # an automation starts beating: armed for good
+    assert plc.watching
+    assert plc.status_word(cmd, plant()) & 0x40
+    c.scan(plc, cmd, plant(), n=1100, beat=False)
+    assert plc.mode == Mode.FAULT
+    assert plc.fault == Fault.HEARTBEAT
+
+
+def test_start_takes_the_set_points_without_ramps() -> None:
+    plc = Plc()
+    cmd = PlcInputs(drives_enable=True, output_speed_set_rad_s=100.0, input_torque_set_nm=50.0)
+    out = plc.start(0.0, cmd)
+    assert plc.mode == Mode.RUNNING
+    assert (out.drives_enabled, out.output_speed_set_rad_s, out.input_torque_set_nm) == (
+        True,
+        100.0,
+        50.0,
+    )
+    idle = Plc()
+    out = idle.start(0.0, PlcInputs(drives_enable=False, output_speed_set_rad_s=100.0))
+    assert idle.mode == Mode.READY
+    assert not out.drives_enabled
+    assert out.output_speed_set_rad_s == 0.0
+    closed = Plc()
+    out = closed.start(0.0, PlcInputs(guard_closed=False, drives_enable=True))
+    assert closed.mode == Mode.STANDBY  # the guard is open: no drives
+    assert not out.drives_enabled

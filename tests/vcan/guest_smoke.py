@@ -48,7 +48,8 @@ def main() -> int:
     server = subprocess.Popen(
         [sys.executable, "-m", "bench_server", "run", "--can-interface", "socketcan",
          "--can-channel", CHANNEL, "--timing-log", "/tmp/vcan-smoke.bstl", "--control", CONTROL,
-         "--telemetry", "tcp://127.0.0.1:*", "--socketcand-port", "0"],
+         "--telemetry", "tcp://127.0.0.1:*", "--socketcand-port", "0", "--modbus-port", "0",
+         "--no-opcua"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     ok = False

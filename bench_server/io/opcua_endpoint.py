@@ -1,0 +1,219 @@
+"""OPC UA server (asyncua, pinned) over the same :class:`~bench_server.core.image.ProcessImage`.
+
+One variable per tag under ``Objects/PLC``, node id ``ns=<namespace>;s=<tag name>``.  Types:
+``bool`` -> Boolean, ``float32`` -> Float, integers -> Int16/UInt16/Int32, a scaled integer
+tag -> Double (its engineering value).  Values are copied from the image every
+``push_interval_s`` when they changed (subscriptions see them).  Writes by clients are
+checked here before asyncua stores them: a tag not marked writable -> ``BadUserAccessDenied``
+(asyncua also refuses it by the node's access level), a value out of the tag's range or
+type -> ``BadOutOfRange``, a wrong variant type -> ``BadTypeMismatch``; accepted writes are
+queued as ``(name, value)`` for the cycle, the single writer.  Remote admin logins are off:
+every client is a plain user.  No security policy (loopback by default).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import math
+from typing import TYPE_CHECKING, Any
+from urllib.parse import urlparse
+
+import asyncua
+from asyncua.crypto.permission_rules import User, UserRole
+from asyncua.server.address_space import AttributeService
+from asyncua.server.server import Server
+
+from bench_server.core.image import DType, ProcessImage, Tag
+
+if TYPE_CHECKING:
+    from asyncua.common.node import Node
+
+#: asyncua's ``ua`` types are NewType wrappers mypy cannot follow through plain ints and strs
+ua: Any = asyncua.ua
+_ADMIN = User(role=UserRole.Admin)
+
+VARIANT = {
+    DType.BOOL: ua.VariantType.Boolean,
+    DType.FLOAT32: ua.VariantType.Float,
+    DType.INT16: ua.VariantType.Int16,
+    DType.UINT16: ua.VariantType.UInt16,
+    DType.INT32: ua.VariantType.Int32,
+}
+
+
+def variant_type(tag: Tag) -> ua.VariantType:
+    """OPC UA type of a tag's node."""
+    if tag.scale != 1.0 and tag.dtype not in (DType.BOOL, DType.FLOAT32):
+        return ua.VariantType.Double
+    return VARIANT[tag.dtype]
+
+
+def _as_value(tag: Tag, value: float) -> Any:
+    vt = variant_type(tag)
+    if vt == ua.VariantType.Boolean:
+        return bool(value)
+    if vt in (ua.VariantType.Float, ua.VariantType.Double):
+        return float(value)
+    return round(value)
+
+
+class _CheckedAttributes(AttributeService):
+    """asyncua's attribute service with the tag map's write rules in front of it."""
+
+    def __init__(self, inner: AttributeService, endpoint: OpcUaEndpoint) -> None:
+        super().__init__(inner._aspace)  # the same address space
+        self.ep = endpoint
+
+    async def write(self, params: Any, user: User = _ADMIN) -> list[Any]:
+        ep = self.ep
+        out: list[ua.StatusCode] = []
+        for wv in params.NodesToWrite:
+            tag = ep.tag_of.get(wv.NodeId)
+            if tag is None or wv.AttributeId != ua.AttributeIds.Value:
+                out += await super().write(ua.WriteParameters(NodesToWrite=[wv]), user)
+                continue
+            code = ep.check(tag, wv.Value)
+            if code is None:
+                code = (await super().write(ua.WriteParameters(NodesToWrite=[wv]), user))[0]
+                if code.is_good():
+                    v = wv.Value.Value.Value if wv.Value and wv.Value.Value else 0.0
+                    ep.inbox.append((tag.name, float(v)))
+                    ep.writes += 1
+            if not code.is_good():
+                ep.refused += 1
+            out.append(code)
+        return out
+
+
+class OpcUaEndpoint:
+    """The bench PLC's OPC UA server.
+
+    :param image: the process image it serves.
+    :param endpoint: ``opc.tcp://host:port`` (port 0: any free port).
+    :param namespace_uri: namespace of the tag nodes.
+    :param push_interval_s: how often changed values are copied into the nodes.
+    """
+
+    def __init__(
+        self,
+        image: ProcessImage,
+        endpoint: str = "opc.tcp://127.0.0.1:4840",
+        namespace_uri: str = "urn:bench-server:plc",
+        push_interval_s: float = 0.01,
+    ) -> None:
+        """Prepare; the server starts in :meth:`start`."""
+        url = urlparse(endpoint)
+        if url.scheme != "opc.tcp" or not url.hostname:
+            raise ValueError(f"not an opc.tcp://host:port URL: {endpoint!r}")
+        for name in ("asyncua", "asyncua.server", "asyncua.uaprotocol"):
+            logging.getLogger(name).setLevel(logging.ERROR)  # no-security and session notices
+        self.image = image
+        self.url = endpoint
+        self.namespace_uri = namespace_uri
+        self.push_interval_s = push_interval_s
+        self.inbox: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
+        self.tag_of: dict[ua.NodeId, Tag] = {}
+        self.writes = self.refused = self.pushes = 0
+        self.server: Server | None = None
+        self.ns = 0
+        self._nodes: list[tuple[Tag, Node, ua.VariantType]] = []
+        self._last: dict[str, float] = {}
+        self._task: asyncio.Task[None] | None = None
+
+    def check(self, tag: Tag, dv: ua.DataValue | None) -> ua.StatusCode | None:
+        """Why a client's write of ``dv`` to ``tag`` is refused, or None if it is accepted."""
+        if not tag.writable:
+            return ua.StatusCode(ua.StatusCodes.BadUserAccessDenied)
+        var = dv.Value if dv is not None else None
+        if var is None or var.VariantType != variant_type(tag):
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        try:
+            value = float(var.Value)
+        except (TypeError, ValueError):
+            return ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
+        if not tag.in_range(value):
+            return ua.StatusCode(ua.StatusCodes.BadOutOfRange)
+        try:
+            tag.encode(value)
+        except (ValueError, OverflowError):
+            return ua.StatusCode(ua.StatusCodes.BadOutOfRange)
+        return None
+
+    async def start(self) -> None:
+        """Build the address space and listen (``OSError`` if the port cannot be bound)."""
+        server = Server()
+        await server.init()
+        server.set_endpoint(self.url)
+        server.set_server_name("bench-server PLC")
+        server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
+        server.allow_remote_admin(False)
+        self.ns = await server.register_namespace(self.namespace_uri)
+        folder = await server.nodes.objects.add_folder(ua.NodeId("PLC", self.ns), "PLC")
+        for tag in self.image.tags.values():
+            vt = variant_type(tag)
+            nid = ua.NodeId(tag.name, self.ns)
+            value = self.image.value(tag.name)
+            node = await folder.add_variable(
+                nid, ua.QualifiedName(tag.name, self.ns), ua.Variant(_as_value(tag, value), vt)
+            )
+            if tag.writable:
+                await node.set_writable()
+            self.tag_of[nid] = tag
+            self._nodes.append((tag, node, vt))
+            self._last[tag.name] = value
+        iserver = server.iserver
+        iserver.attribute_service = _CheckedAttributes(iserver.attribute_service, self)
+        try:
+            await server.start()
+        except OSError:
+            raise
+        except Exception as err:  # asyncua wraps some bind failures
+            raise OSError(f"cannot listen for OPC UA on {self.url}: {err}") from err
+        self.server = server
+        self._task = asyncio.create_task(self._push(), name="opcua-push")
+
+    @property
+    def port(self) -> int:
+        """The TCP port listened on."""
+        bs = self.server.bserver if self.server is not None else None
+        return int(bs.port) if bs is not None and bs.port is not None else 0
+
+    async def _push(self) -> None:
+        assert self.server is not None
+        image, server = self.image, self.server
+        while True:
+            await asyncio.sleep(self.push_interval_s)
+            for tag, node, vt in self._nodes:
+                v = image.value(tag.name)
+                last = self._last[tag.name]
+                if v == last or (math.isnan(v) and math.isnan(last)):
+                    continue
+                self._last[tag.name] = v
+                await server.write_attribute_value(
+                    node.nodeid, ua.DataValue(ua.Variant(_as_value(tag, v), vt))
+                )
+                self.pushes += 1
+
+    def drain(self) -> list[tuple[str, float]]:
+        """Cycle side: the accepted writes since the last cycle, in order."""
+        out = list(self.inbox)
+        self.inbox.clear()
+        return out
+
+    async def close(self) -> None:
+        """Stop serving (idempotent)."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        if self.server is not None:
+            server, self.server = self.server, None
+            await server.stop()
+
+    def status(self) -> dict[str, int]:
+        """Write counters."""
+        return {"writes": self.writes, "refused": self.refused, "pushes": self.pushes}

@@ -1,0 +1,347 @@
+"""The bench PLC through the running server: real clients (pymodbus, asyncua, mbpoll) on loopback.
+
+Each test starts ``bench-server run`` as a user would, with a tag map from configuration,
+and drives the PLC scenarios (set points, ranges, watchdog, e-stop, guard) over the wire.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from typing import TYPE_CHECKING, Any
+
+import pytest
+import zmq
+from asyncua import Client, ua
+from pymodbus.client import ModbusTcpClient
+from pymodbus.pdu import ExceptionResponse
+
+from bench_server.config.plc import DEFAULT_TAG_MAP
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+    from pathlib import Path
+
+UNIT = 1
+MODE_RUNNING, MODE_FAULT, MODE_ESTOP, MODE_READY = 3, 4, 5, 2
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Bench:
+    """A running ``bench-server run`` and the addresses of its endpoints."""
+
+    def __init__(self, proc: subprocess.Popen[str], modbus: int, opcua: int, control: str):
+        self.proc, self.modbus_port, self.opcua_port, self.control = proc, modbus, opcua, control
+
+    def request(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        req = zmq.Context.instance().socket(zmq.REQ)
+        req.setsockopt(zmq.LINGER, 0)
+        req.setsockopt(zmq.RCVTIMEO, 10_000)
+        req.connect(self.control)
+        try:
+            req.send_json(cmd)
+            rep: dict[str, Any] = req.recv_json()  # type: ignore[assignment]
+        finally:
+            req.close(0)
+        return rep
+
+
+@contextlib.contextmanager
+def bench(
+    tmp_path: Path, *, tag_map: str | None = None, opcua: bool = False, plc: str = ""
+) -> Iterator[Bench]:
+    """Start the server with Modbus (and OPC UA) on free loopback ports; stop it after."""
+    modbus_port, opcua_port = free_port(), free_port()
+    control = f"tcp://127.0.0.1:{free_port()}"
+    lines = [
+        "[telemetry]", "enabled = false",
+        "[control]", f'endpoint = "{control}"',
+        "[socketcand]", "port = 0",
+        "[modbus]", f"port = {modbus_port}",
+        "[opcua]", f"enabled = {'true' if opcua else 'false'}",
+        f'endpoint = "opc.tcp://127.0.0.1:{opcua_port}"',
+        "[plc]", plc,
+    ]  # fmt: skip
+    if tag_map is not None:
+        (tmp_path / "map.toml").write_text(tag_map)
+        lines.append('tag_map_file = "map.toml"')
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text("\n".join(lines) + "\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench_server", "run", "--config", str(cfg),
+         "--timing-log", str(tmp_path / "t.bstl")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    want = "opcua" if opcua else "modbus"
+    seen = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        seen.append(line)
+        if not line and proc.poll() is not None:
+            pytest.fail(f"server exited {proc.returncode}: {''.join(seen)}")
+        if line.split() and line.split()[1:2] == [want]:
+            break
+    b = Bench(proc, modbus_port, opcua_port, control)
+    try:
+        yield b
+    finally:
+        with contextlib.suppress(Exception):
+            b.request({"cmd": "stop"})
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        assert proc.returncode == 0, proc.stderr.read()
+
+
+def f32(c: ModbusTcpClient, regs: list[int], order: str = "big") -> float:
+    return float(c.convert_from_registers(regs, c.DATATYPE.FLOAT32, word_order=order))  # type: ignore[arg-type]
+
+
+def actual(c: ModbusTcpClient) -> dict[str, float]:
+    r = c.read_input_registers(0, count=12, device_id=UNIT)
+    assert not r.isError(), r
+    regs = r.registers
+    return {
+        "w_in": f32(c, regs[0:2]),
+        "w_out": f32(c, regs[2:4]),
+        "status": regs[9],
+        "fault": regs[10],
+        "mode": regs[11],
+    }
+
+
+def wait_for(pred: Any, timeout_s: float = 10.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def write_f32(c: ModbusTcpClient, address: int, value: float) -> Any:
+    regs = c.convert_to_registers(value, c.DATATYPE.FLOAT32, word_order="big")
+    return c.write_registers(address, regs, device_id=UNIT)
+
+
+def test_modbus_set_point_ranges_and_refusals(tmp_path: Path) -> None:
+    with bench(tmp_path) as b, ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c:
+        a = actual(c)
+        assert a["mode"] == MODE_RUNNING  # the [start] state: drives on, 100 rad/s in 3rd
+        assert a["w_out"] == pytest.approx(100.0, abs=1.0)
+        assert a["status"] & 0x03 == 0x03  # ready + running
+        # a set point within range is applied at a cycle boundary and ramped by the PLC
+        assert not write_f32(c, 1, 150.0).isError()
+        assert wait_for(lambda: abs(actual(c)["w_out"] - 150.0) < 1.0)
+        back = c.read_holding_registers(1, count=2, device_id=UNIT)
+        assert f32(c, back.registers) == 150.0
+        # out of range: exception 03 and not applied
+        r = write_f32(c, 1, 900.0)
+        assert isinstance(r, ExceptionResponse)
+        assert r.exception_code == 0x03
+        time.sleep(0.3)
+        assert f32(c, c.read_holding_registers(1, count=2, device_id=UNIT).registers) == 150.0
+        assert actual(c)["w_out"] == pytest.approx(150.0, abs=1.0)
+        # half of a float32 set point, an unmapped holding register, an unmapped coil: 02
+        for r in (
+            c.write_register(2, 0, device_id=UNIT),
+            c.write_register(40, 1, device_id=UNIT),
+            c.write_coil(30, True, device_id=UNIT),
+        ):
+            assert isinstance(r, ExceptionResponse)
+            assert r.exception_code == 0x02
+        # another unit id: 0x0B (gateway target failed to respond)
+        r = c.read_input_registers(0, count=2, device_id=7)
+        assert isinstance(r, ExceptionResponse)
+        assert r.exception_code == 0x0B
+        st = b.request({"cmd": "status"})["result"]["plc"]
+        assert st["commands"]["output_speed_set_rad_s"] == 150.0
+        assert st["fieldbus"]["ModbusEndpoint"]["exceptions"] >= 5
+
+
+def test_heartbeat_watchdog_safe_stop_and_restart(tmp_path: Path) -> None:
+    with bench(tmp_path) as b, ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c:
+        beat = [1]
+
+        def heartbeat() -> None:
+            beat[0] += 1
+            assert not c.write_register(0, beat[0] & 0xFFFF, device_id=UNIT).isError()
+
+        heartbeat()  # the automation announces itself: the watchdog is armed from now on
+        for _ in range(10):
+            time.sleep(0.1)
+            heartbeat()
+        a = actual(c)
+        assert a["mode"] == MODE_RUNNING
+        assert a["status"] & 0x40  # heartbeat ok
+        time.sleep(1.5)  # automation hangs: no heartbeat for longer than 1 s
+        a = actual(c)
+        assert a["mode"] == MODE_FAULT
+        assert a["fault"] == 8  # HEARTBEAT, latched
+        assert not a["status"] & 0x40
+        # safe stop: output speed ramps to zero, then the drives switch off
+        assert wait_for(lambda: abs(actual(c)["w_out"]) < 5.0)
+        st = b.request({"cmd": "status"})["result"]
+        assert st["inputs"]["input_torque_nm"] == 0.0
+        # restart: beat again, enable off, a reset edge, enable on
+        heartbeat()
+        assert not c.write_coil(3, False, device_id=UNIT).isError()
+        assert not c.write_coil(5, True, device_id=UNIT).isError()
+        heartbeat()
+        assert wait_for(lambda: actual(c)["mode"] == MODE_READY)
+        assert actual(c)["fault"] == 0
+        assert not c.write_coils(3, [True, False, False], device_id=UNIT).isError()
+        heartbeat()
+        assert not write_f32(c, 1, 80.0).isError()
+        assert wait_for(lambda: (heartbeat(), abs(actual(c)["w_out"] - 80.0) < 1.0)[1])
+        assert actual(c)["mode"] == MODE_RUNNING
+
+
+def test_estop_latches_and_guard_opening_faults(tmp_path: Path) -> None:
+    with bench(tmp_path) as b, ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c:
+        assert not c.write_coil(4, True, device_id=UNIT).isError()  # e-stop
+        assert wait_for(lambda: actual(c)["mode"] == MODE_ESTOP)
+        assert actual(c)["fault"] == 1
+        assert not c.read_discrete_inputs(0, count=2, device_id=UNIT).bits[1]  # not running
+        assert not c.write_coil(4, False, device_id=UNIT).isError()
+        time.sleep(0.2)
+        assert actual(c)["mode"] == MODE_ESTOP  # released, but latched until a reset
+        assert not c.write_coils(3, [False, False, True], device_id=UNIT).isError()
+        assert wait_for(lambda: actual(c)["mode"] == MODE_READY)
+        assert not c.write_coils(3, [True, False, False], device_id=UNIT).isError()
+        assert wait_for(lambda: actual(c)["mode"] == MODE_RUNNING)
+        assert not c.write_coil(2, False, device_id=UNIT).isError()  # guard opened
+        assert wait_for(lambda: actual(c)["mode"] == MODE_FAULT)
+        assert actual(c)["fault"] == 7
+        st = b.request({"cmd": "status"})["result"]["plc"]
+        assert (st["mode"], st["fault"]) == ("FAULT", "GUARD_OPEN")
+
+
+def test_opcua_reads_writes_and_refusals_on_the_same_tags(tmp_path: Path) -> None:
+    async def session(b: Bench) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        async with Client(f"opc.tcp://127.0.0.1:{b.opcua_port}", timeout=10) as cl:
+            ns = await cl.get_namespace_index("urn:bench-server:plc")
+            node = lambda name: cl.get_node(ua.NodeId(name, ns))  # noqa: E731
+            out["w_out"] = await node("w_out_rad_s").read_value()
+            out["mode"] = await node("mode").read_value()
+            out["running"] = await node("running").read_value()
+            out["oil_type"] = await node("oil_temperature_c").read_data_type_as_variant_type()
+            sp = node("output_speed_set_rad_s")
+            await sp.write_value(ua.Variant(130.0, ua.VariantType.Float))
+            for target, value in (
+                (sp, ua.Variant(601.0, ua.VariantType.Float)),  # above max 600
+                (node("w_out_rad_s"), ua.Variant(1.0, ua.VariantType.Float)),  # read-only
+                (sp, ua.Variant(130.0, ua.VariantType.Double)),  # wrong type
+            ):
+                try:
+                    await target.write_value(value)
+                    out.setdefault("codes", []).append("Good")
+                except ua.UaStatusCodeError as err:
+                    out.setdefault("codes", []).append(type(err).__name__)  # one class per code
+            await asyncio.sleep(1.5)
+            out["w_out_after"] = await node("w_out_rad_s").read_value()
+            out["sp_after"] = await sp.read_value()
+        return out
+
+    with bench(tmp_path, opcua=True) as b, ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c:
+        res = asyncio.run(session(b))
+        assert res["w_out"] == pytest.approx(100.0, abs=1.0)
+        assert (res["mode"], res["running"]) == (MODE_RUNNING, True)
+        assert res["oil_type"] == ua.VariantType.Double  # scaled int16: the engineering value
+        assert res["codes"] == ["BadOutOfRange", "BadUserAccessDenied", "BadTypeMismatch"]
+        assert res["sp_after"] == 130.0
+        assert res["w_out_after"] == pytest.approx(130.0, abs=1.0)
+        # the OPC UA write went through the same PLC command the Modbus map shows
+        regs = c.read_holding_registers(1, count=2, device_id=UNIT).registers
+        assert f32(c, regs) == 130.0
+        fb = b.request({"cmd": "status"})["result"]["plc"]["fieldbus"]["OpcUaEndpoint"]
+        assert (fb["writes"], fb["refused"]) == (1, 3)
+
+
+MBPOLL = shutil.which("mbpoll")
+needs_mbpoll = pytest.mark.skipif(
+    MBPOLL is None, reason="mbpoll not installed (make test installs it with apt when root)"
+)
+
+
+def mbpoll(port: int, *args: str) -> list[str]:
+    assert MBPOLL is not None
+    p = subprocess.run(
+        [MBPOLL, "-m", "tcp", "-p", str(port), "-a", str(UNIT), "-1", "-o", "2", *args,
+         "127.0.0.1"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    return [ln for ln in (p.stdout + p.stderr).splitlines() if ln.startswith("[")] or [
+        f"rc {p.returncode}: {p.stdout} {p.stderr}"
+    ]
+
+
+def mbpoll_write(port: int, *args: str) -> subprocess.CompletedProcess[str]:
+    assert MBPOLL is not None
+    return subprocess.run(
+        [MBPOLL, "-m", "tcp", "-p", str(port), "-a", str(UNIT), "-1", "-o", "2", *args],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+
+
+def values(lines: list[str]) -> dict[int, float]:
+    out = {}
+    for ln in lines:
+        ref, _, val = ln.partition(":")
+        out[int(ref.strip("[]"))] = float(val.split()[0])
+    return out
+
+
+@needs_mbpoll
+def test_mbpoll_float32_both_word_orders_and_one_based(tmp_path: Path) -> None:
+    # the shipped map plus the ramped speed set point in little-endian word order
+    extra = """
+[tags.speed_sp_rad_s]
+table = "input"
+address = 20
+type = "float32"
+word_order = "little"
+description = "ramped output speed set point, low word first"
+"""
+    tag_map = DEFAULT_TAG_MAP.read_text() + extra
+    with bench(tmp_path, tag_map=tag_map) as b:
+        port = b.modbus_port
+        big = values(mbpoll(port, "-0", "-B", "-t", "3:float", "-r", "2", "-c", "1"))
+        little = values(mbpoll(port, "-0", "-t", "3:float", "-r", "20", "-c", "1"))
+        assert big[2] == pytest.approx(100.0, abs=1.0)  # measured output speed
+        assert little[20] == pytest.approx(100.0, abs=1e-3)  # ramped set point, low word first
+        wrong = values(mbpoll(port, "-0", "-t", "3:float", "-r", "2", "-c", "1"))
+        assert wrong[2] != pytest.approx(100.0, abs=1.0)  # the other order reads garbage
+        # 1-based references (mbpoll's default) are the 0-based map + 1
+        one = values(mbpoll(port, "-B", "-t", "3:float", "-r", "3", "-c", "1"))
+        assert one[3] == pytest.approx(big[2], abs=1.0)
+        # writes: a float32 set point in range, one out of range (exception 03)
+        ok = mbpoll_write(port, "-0", "-B", "-t", "4:float", "-r", "1", "127.0.0.1", "120.5")
+        assert ok.returncode == 0, ok.stdout + ok.stderr
+        bad = mbpoll_write(port, "-0", "-B", "-t", "4:float", "-r", "1", "127.0.0.1", "999")
+        assert bad.returncode != 0
+        assert "Illegal data value" in bad.stdout + bad.stderr
+        time.sleep(0.2)
+        sp = values(mbpoll(port, "-0", "-B", "-t", "4:float", "-r", "1", "-c", "1"))
+        assert sp[1] == 120.5
+        st = b.request({"cmd": "status"})["result"]["plc"]["commands"]
+        assert st["output_speed_set_rad_s"] == 120.5
+        coils = values(mbpoll(port, "-0", "-t", "0", "-r", "0", "-c", "4"))
+        assert coils == {0: 1.0, 1: 1.0, 2: 1.0, 3: 1.0}  # power, pump, guard, drives
+        assert json.dumps(st)
