@@ -158,6 +158,8 @@ class BenchServer:
         if self.image is not None:
             self._image_inputs = [n for n in self.image.tags if n in INPUT_NAMES]
             self._image_values = [n for n in self.image.tags if n in VALUE_NAMES]
+            measured = plant_value_names(self.params)
+            self._image_plant = [(n, *measured[n]) for n in self.image.tags if n in measured]
             self._publish_image()
 
     # -- control -----------------------------------------------------------------------
@@ -259,6 +261,10 @@ class BenchServer:
             image.publish(n, vals[n])
         for n in self._image_inputs:
             image.publish(n, float(getattr(self.plc_in, n)))
+        out = self.last
+        for n, attr, i in self._image_plant:
+            v: Any = getattr(out, attr) if out is not None else 0.0
+            image.publish(n, float(v[i] if i >= 0 and out is not None else v))
 
     def status(self) -> dict[str, Any]:
         """State of the server for the ``status`` command and the exit summary."""
@@ -469,7 +475,29 @@ _PLC_ALIASES = {
 }
 
 
-def build_image(cfg: BenchConfig, config_path: str | None) -> tuple[ProcessImage, list[Tag]]:
+def plant_value_names(params: BenchParams) -> dict[str, tuple[str, int]]:
+    """Measured plant values a tag map may name: tag name -> (PlantOutputs field, index).
+
+    Index -1 for scalars.  Per element: ``pressure_bar.<el>``, ``slip_rad_s.<el>``,
+    ``element_torque_nm.<el>``; per shaft: ``shaft_speed_rad_s.<shaft>``.
+    """
+    tr = params.train
+    out: dict[str, tuple[str, int]] = {
+        "loss_power_w": ("loss_power_w", -1),
+        "sim_time_s": ("t_s", -1),
+    }
+    for i, el in enumerate(tr.element_names):
+        out[f"pressure_bar.{el}"] = ("pressures_bar", i)
+        out[f"slip_rad_s.{el}"] = ("slip_rad_s", i)
+        out[f"element_torque_nm.{el}"] = ("element_torque_nm", i)
+    for i, sh in enumerate(tr.shaft_names):
+        out[f"shaft_speed_rad_s.{sh}"] = ("shaft_speeds_rad_s", i)
+    return out
+
+
+def build_image(
+    cfg: BenchConfig, config_path: str | None, params: BenchParams
+) -> tuple[ProcessImage, list[Tag]]:
     """Load the tag map and check its names against the PLC's commands and values.
 
     :raises ConfigError: naming the file, the tag and the reason.
@@ -480,13 +508,16 @@ def build_image(cfg: BenchConfig, config_path: str | None) -> tuple[ProcessImage
         path = (Path(config_path).parent if config_path else Path.cwd()) / file
     tags = load_tag_map(path)
     where = str(path) if path is not None else "built-in plc_modbus.toml"
+    measured = plant_value_names(params)
     for t in tags:
-        if t.name not in INPUT_NAMES and t.name not in VALUE_NAMES:
+        if t.name not in INPUT_NAMES and t.name not in VALUE_NAMES and t.name not in measured:
             raise ConfigError(
                 where,
                 f"tags.{t.name}",
                 "not a PLC command or value; commands: "
-                f"{', '.join(INPUT_NAMES)}; values: {', '.join(VALUE_NAMES)}",
+                f"{', '.join(INPUT_NAMES)}; values: {', '.join(VALUE_NAMES)}, "
+                "loss_power_w, sim_time_s, pressure_bar.<element>, slip_rad_s.<element>, "
+                "element_torque_nm.<element>, shaft_speed_rad_s.<shaft>",
             )
         if t.writable and t.name not in INPUT_NAMES:
             raise ConfigError(where, f"tags.{t.name}", "an actual value cannot be writable")
@@ -608,7 +639,7 @@ async def _serve(
     closers: list[Any] = [can_ep.close] if can_ep is not None else []
     try:
         matrix = build_matrix(cfg, params, config_path) if can_ep is not None else None
-        image, _tags = build_image(cfg, config_path)
+        image, _tags = build_image(cfg, config_path, params)
         server = BenchServer(cfg, params, plant, can=can_ep, matrix=matrix, image=image)
     except BaseException:
         for close in closers:

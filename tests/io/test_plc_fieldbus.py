@@ -314,7 +314,7 @@ def test_mbpoll_float32_both_word_orders_and_one_based(tmp_path: Path) -> None:
     extra = """
 [tags.speed_sp_rad_s]
 table = "input"
-address = 20
+address = 40
 type = "float32"
 word_order = "little"
 description = "ramped output speed set point, low word first"
@@ -323,9 +323,9 @@ description = "ramped output speed set point, low word first"
     with bench(tmp_path, tag_map=tag_map) as b:
         port = b.modbus_port
         big = values(mbpoll(port, "-0", "-B", "-t", "3:float", "-r", "2", "-c", "1"))
-        little = values(mbpoll(port, "-0", "-t", "3:float", "-r", "20", "-c", "1"))
+        little = values(mbpoll(port, "-0", "-t", "3:float", "-r", "40", "-c", "1"))
         assert big[2] == pytest.approx(100.0, abs=1.0)  # measured output speed
-        assert little[20] == pytest.approx(100.0, abs=1e-3)  # ramped set point, low word first
+        assert little[40] == pytest.approx(100.0, abs=1e-3)  # ramped set point, low word first
         wrong = values(mbpoll(port, "-0", "-t", "3:float", "-r", "2", "-c", "1"))
         assert wrong[2] != pytest.approx(100.0, abs=1.0)  # the other order reads garbage
         # 1-based references (mbpoll's default) are the 0-based map + 1
@@ -345,3 +345,52 @@ description = "ramped output speed set point, low word first"
         coils = values(mbpoll(port, "-0", "-t", "0", "-r", "0", "-c", "4"))
         assert coils == {0: 1.0, 1: 1.0, 2: 1.0, 3: 1.0}  # power, pump, guard, drives
         assert json.dumps(st)
+
+
+def test_clutch_pressures_are_bench_measurements_on_the_map(tmp_path: Path) -> None:
+    with bench(tmp_path) as b, ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c:
+        regs = c.read_input_registers(12, count=12, device_id=UNIT).registers
+        p = {e: f32(c, regs[2 * i : 2 * i + 2]) for i, e in enumerate(ELEMENTS)}
+        status = b.request({"cmd": "status"})["result"]
+        hold = status["inputs"]["pressure_command_bar"]
+        engaged = {e for e, v in hold.items() if v > 0}
+        assert engaged == {"B05", "B06", "K81"}  # 3rd gear from [start]
+        for e in ELEMENTS:  # the plant's actuator pressures, not the commands
+            if e in engaged:
+                assert p[e] == pytest.approx(hold[e], abs=0.3)
+            else:
+                assert p[e] < 1.0
+
+
+ELEMENTS = ("B08", "B05", "B06", "K81", "K38", "K27")
+
+
+def test_heartbeat_always_watched_faults_a_bench_without_automation(tmp_path: Path) -> None:
+    with (
+        bench(tmp_path, plc='heartbeat_arm = "always"') as b,
+        ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c,
+    ):
+        assert wait_for(lambda: actual(c)["mode"] == MODE_FAULT, 5.0)
+        assert actual(c)["fault"] == 8
+
+
+def test_bad_modbus_input_does_not_stall_the_cycle(tmp_path: Path) -> None:
+    with bench(tmp_path) as b:
+        before = b.request({"cmd": "status"})["result"]["executed_cycles"]
+        idle = [socket.create_connection(("127.0.0.1", b.modbus_port)) for _ in range(100)]
+        for payload in (
+            b"\xff" * 300,
+            b"\x00\x01\x00",
+            b"\x00\x01\x00\x00\x00\x06\x01\x03\x00\x00\x00\x7e",
+        ):
+            with socket.create_connection(("127.0.0.1", b.modbus_port), timeout=5) as s:
+                s.sendall(payload)
+                with contextlib.suppress(TimeoutError, ConnectionError):
+                    s.recv(256)  # an exception response or a closed connection
+        with ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c:
+            assert actual(c)["mode"] == MODE_RUNNING
+        time.sleep(0.5)
+        after = b.request({"cmd": "status"})["result"]["executed_cycles"]
+        assert after - before >= 400  # the 1 kHz cycle kept running through it all
+        for s in idle:
+            s.close()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -64,3 +66,41 @@ def test_image_of_the_default_map_serves_the_right_tables() -> None:
     img = ProcessImage(load_tag_map())
     img.publish("w_out_rad_s", 100.0)
     assert img.read(Table.INPUT, 2, 2) == list(img.tags["w_out_rad_s"].encode(100.0))
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ('[tags.bogus]\ntable = "input"\naddress = 0\ntype = "uint16"\n', "not a PLC command"),
+        ('[tags.mode]\ntable = "holding"\naddress = 0\ntype = "uint16"\nwritable = true\n',
+         "an actual value cannot be writable"),
+        ('[tags."pressure_bar.X9"]\ntable = "input"\naddress = 0\ntype = "float32"\n',
+         "pressure_bar.<element>"),
+    ],
+)  # fmt: skip
+def test_the_server_refuses_names_the_plc_does_not_have(
+    tmp_path: Path, text: str, reason: str
+) -> None:
+    (tmp_path / "map.toml").write_text(text)
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text('[plc]\ntag_map_file = "map.toml"\n')
+    p = subprocess.run(
+        [sys.executable, "-m", "bench_server", "check-config", str(cfg)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    line = p.stderr.strip()
+    assert line.startswith(f"bench-server: {tmp_path / 'map.toml'}: tags.")
+    assert reason in line
+
+
+def test_the_shipped_map_serves_every_element_pressure() -> None:
+    from bench_server.app import build_image
+    from bench_server.config import load_config
+    from bench_server.config.plant import load_bench_params
+
+    cfg = load_config()
+    params = load_bench_params(cfg)
+    image, _ = build_image(cfg, None, params)
+    assert {f"pressure_bar.{e}" for e in params.train.element_names} <= set(image.tags)
