@@ -160,7 +160,7 @@ class BenchServer:
             self._image_values = [n for n in self.image.tags if n in VALUE_NAMES]
             measured = plant_value_names(self.params)
             self._image_plant = [(n, *measured[n]) for n in self.image.tags if n in measured]
-            self._publish_image()
+            self.image.bind(self._image_values_now)
 
     # -- control -----------------------------------------------------------------------
     def _gear_pressures(self, gear: str | None) -> tuple[float, ...]:
@@ -253,18 +253,16 @@ class BenchServer:
         )
         setattr(self.plc_in, name, v)
 
-    def _publish_image(self) -> None:
-        image = self.image
-        assert image is not None
+    def _image_values_now(self) -> list[tuple[str, float]]:
+        """Return the process image's values (asked lazily by the first read after a cycle)."""
         vals = self.plc.values(self.plc_in, self.last)
-        for n in self._image_values:
-            image.publish(n, vals[n])
-        for n in self._image_inputs:
-            image.publish(n, float(getattr(self.plc_in, n)))
+        res = [(n, vals[n]) for n in self._image_values]
+        res += [(n, float(getattr(self.plc_in, n))) for n in self._image_inputs]
         out = self.last
         for n, attr, i in self._image_plant:
             v: Any = getattr(out, attr) if out is not None else 0.0
-            image.publish(n, float(v[i] if i >= 0 and out is not None else v))
+            res.append((n, float(v[i] if i >= 0 and out is not None else v)))
+        return res
 
     def status(self) -> dict[str, Any]:
         """State of the server for the ``status`` command and the exit summary."""
@@ -398,7 +396,7 @@ class BenchServer:
                 raise PlantDivergedError(f"plant state not finite in cycle {k}")
             self.last = out
         if self.image is not None:
-            self._publish_image()
+            self.image.invalidate()  # encoded on the next fieldbus read, if any
         if iso is not None:
             iso.process()
         self.t_s = t + self.params.cycle_s

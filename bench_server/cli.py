@@ -333,6 +333,17 @@ def _cmd_bench_can(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_modbus(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import modbus_bench
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.clients < 1:
+        raise ConfigError("command line", "--seconds/--clients", "must be positive")
+    if not (0.0 < args.rate_hz <= 1000.0):
+        raise ConfigError("command line", "--rate-hz", "must be in (0, 1000]")
+    _emit(modbus_bench.run(args.seconds, args.clients, args.rate_hz), args.json)
+    return 0
+
+
 def _cmd_bench_components(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import components
 
@@ -451,6 +462,14 @@ def build_parser() -> argparse.ArgumentParser:
     cb.add_argument("--requests", type=int, default=500, help="UDS requests per kind")
     cb.add_argument("--flood-s", type=float, default=1.0, help="seconds per flood rate")
     cb.set_defaults(func=_cmd_bench_can)
+    mb = bench_sub.add_parser(
+        "modbus", help="Modbus/TCP request latency under polling load, cycle overruns vs idle"
+    )
+    _common(mb, config=False, out=False)
+    mb.add_argument("--seconds", type=float, default=30.0, help="length of each phase (s)")
+    mb.add_argument("--clients", type=int, default=10, help="polling clients")
+    mb.add_argument("--rate-hz", type=float, default=100.0, help="requests per client and s")
+    mb.set_defaults(func=_cmd_bench_modbus)
     return parser
 
 

@@ -14,6 +14,10 @@ import math
 import struct
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterable
 
 
 class Table(StrEnum):
@@ -155,12 +159,20 @@ class ProcessImage:
     code: 02 for an address outside a writable tag or a write that splits a tag, 03 for a
     value out of range).
 
+    Publishing can also be lazy: :meth:`bind` a provider of the current values and
+    :meth:`invalidate` the image once per cycle; the first read after that encodes the
+    values once.  The cycle then pays nothing for tags nobody reads, and a read still sees
+    the state of the last completed cycle (reads and cycles share one thread).
+
     :param tags: the tag map (checked for overlaps).
     """
 
     def __init__(self, tags: list[Tag]) -> None:
         """Build the empty image."""
         check_map(tags)
+        self._provider: Callable[[], Iterable[tuple[str, float]]] | None = None
+        self._stale = False
+        self.refreshes = 0
         self.tags = {t.name: t for t in tags}
         self.words: dict[Table, dict[int, int]] = {tb: {} for tb in Table}
         self._at: dict[tuple[Table, int], Tag] = {}
@@ -168,6 +180,22 @@ class ProcessImage:
             for a in range(t.address, t.address + t.width):
                 self._at[(t.table, a)] = t
                 self.words[t.table][a] = 0
+
+    def bind(self, provider: Callable[[], Iterable[tuple[str, float]]]) -> None:
+        """Set the provider of ``(name, value)`` pairs that :meth:`invalidate` refers to."""
+        self._provider = provider
+        self._stale = True
+
+    def invalidate(self) -> None:
+        """Cycle side: the values changed; the next read asks the provider."""
+        self._stale = True
+
+    def _fresh(self) -> None:
+        if self._stale and self._provider is not None:
+            self._stale = False
+            self.refreshes += 1
+            for name, value in self._provider():
+                self.publish(name, value)
 
     def publish(self, name: str, value: float) -> None:
         """Cycle side: store a tag's value (clamped into its type where needed)."""
@@ -184,11 +212,13 @@ class ProcessImage:
 
     def value(self, name: str) -> float:
         """Decode a tag from the image."""
+        self._fresh()
         t = self.tags[name]
         return t.decode([self.words[t.table][t.address + i] for i in range(t.width)])
 
     def read(self, table: Table, address: int, count: int) -> list[int] | int:
         """Words (or bits) ``address .. address+count-1``, or 02 if one is unmapped."""
+        self._fresh()
         words = self.words[table]
         out = []
         for a in range(address, address + count):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bench_server.core.image import DType, Table, Tag, check_map
+from bench_server.core.image import DType, ProcessImage, Table, Tag, check_map
 
 scales = st.sampled_from([1.0, 0.1, 0.01, 0.5, 10.0])
 orders = st.sampled_from(["big", "little"])
@@ -137,3 +137,26 @@ def test_process_image_reads_publishes_and_validates_writes() -> None:
     assert img.check_write(Table.HOLDING, 0, [*sp, 1]) == 0x02  # runs into the read-only tag
     assert img.check_write(Table.COIL, 0, [1]) == [("drives", 1.0)]
     assert img.value("speed_sp") == 0.0  # validation alone does not change the image
+
+
+def test_lazy_publishing_asks_the_provider_once_per_cycle() -> None:
+    img = ProcessImage(
+        [Tag("w", Table.INPUT, 0, DType.FLOAT32), Tag("n", Table.INPUT, 2, DType.UINT16)]
+    )
+    state = {"w": 1.5, "n": 7.0}
+    calls = []
+
+    def provider() -> list[tuple[str, float]]:
+        calls.append(1)
+        return list(state.items())
+
+    img.bind(provider)
+    assert img.value("w") == 1.5
+    assert img.read(Table.INPUT, 2, 1) == [7]
+    assert len(calls) == 1  # two reads, one encoding
+    state["w"] = 2.5
+    assert img.value("w") == 1.5  # not invalidated yet: still the last cycle's value
+    img.invalidate()
+    assert len(calls) == 1  # invalidating costs nothing by itself
+    assert img.value("w") == 2.5
+    assert len(calls) == 2

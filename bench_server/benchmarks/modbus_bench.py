@@ -1,0 +1,219 @@
+"""Modbus/TCP benchmark: request latency under polling load, and what the load costs the cycle.
+
+``bench-server run`` is started in a subprocess with a 50-register tag map (25 float32 plant
+measurements at input registers 0..49) and Modbus on a free loopback port.  Two phases of
+equal length, taken from the server's own timing log and counters:
+
+* ``idle``: nobody connected;
+* ``load``: ``clients`` connections, each reading the 50 registers (function 04) at
+  ``rate_hz``, paced on absolute deadlines.
+
+Latency is timed per request in the client process from the ``write`` of the request to the
+last byte of the response (raw asyncio streams, no client library in the path); a request
+is counted late when its send slipped more than one period (the client itself fell behind).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zmq
+
+REGISTERS = 50
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _control(endpoint: str, cmd: dict[str, Any]) -> dict[str, Any]:
+    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()
+    req = ctx.socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.setsockopt(zmq.RCVTIMEO, 10_000)
+    req.connect(endpoint)
+    try:
+        req.send_json(cmd)
+        rep: dict[str, Any] = req.recv_json()  # type: ignore[assignment]
+    finally:
+        req.close(0)
+    return rep
+
+
+def tag_map(element_names: tuple[str, ...], shaft_names: tuple[str, ...]) -> str:
+    """25 float32 plant measurements at input registers 0..49."""
+    names = [f"shaft_speed_rad_s.{s}" for s in shaft_names]
+    for kind in ("pressure_bar", "slip_rad_s", "element_torque_nm"):
+        names += [f"{kind}.{e}" for e in element_names]
+    names += ["loss_power_w", "sim_time_s", "w_in_rad_s", "w_out_rad_s"]
+    names = names[: REGISTERS // 2]
+    return "".join(
+        f'[tags."{n}"]\ntable = "input"\naddress = {2 * i}\ntype = "float32"\n\n'
+        for i, n in enumerate(names)
+    )
+
+
+async def _client(
+    port: int, rate_hz: float, t_start: float, n: int, unit: int, out: dict[str, Any]
+) -> None:
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    sock = writer.get_extra_info("socket")
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    period = 1.0 / rate_hz
+    n_resp = 9 + 2 * REGISTERS
+    tid = 0
+    try:
+        for k in range(n):
+            due = t_start + k * period
+            now = time.perf_counter()
+            if due > now:
+                await asyncio.sleep(due - now)
+            tid = (tid + 1) & 0xFFFF
+            req = struct.pack(">HHHBBHH", tid, 0, 6, unit, 4, 0, REGISTERS)
+            t0 = time.perf_counter()
+            if t0 - due > period:
+                out["late_sends"] += 1
+            writer.write(req)
+            resp = await reader.readexactly(n_resp)
+            t1 = time.perf_counter()
+            rtid, _, _, _, fc, nbytes = struct.unpack(">HHHBBB", resp[:9])
+            if rtid != tid or fc != 4 or nbytes != 2 * REGISTERS:
+                out["bad_responses"] += 1
+            out["latency_s"].append(t1 - t0)
+    except (OSError, asyncio.IncompleteReadError) as err:
+        out["errors"].append(f"{type(err).__name__}: {err}")
+    finally:
+        writer.close()
+        with contextlib.suppress(OSError):
+            await writer.wait_closed()
+
+
+async def _load(port: int, clients: int, rate_hz: float, seconds: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"latency_s": [], "late_sends": 0, "bad_responses": 0, "errors": []}
+    t_start = time.perf_counter() + 0.2
+    n = round(seconds * rate_hz)
+    await asyncio.gather(
+        *(
+            # spread the clients over the period, as independent pollers would be
+            _client(port, rate_hz, t_start + i / (clients * rate_hz), n, 1, out)
+            for i in range(clients)
+        )
+    )
+    return out
+
+
+def _pct_ms(values_s: list[float]) -> dict[str, float | int | None]:
+    if not values_s:
+        return {"n": 0, "p50_ms": None, "p99_ms": None, "p999_ms": None, "max_ms": None}
+    v = np.asarray(values_s) * 1e3
+    q = np.percentile(v, [50.0, 99.0, 99.9])
+    return {"n": int(v.size), "p50_ms": float(q[0]), "p99_ms": float(q[1]),
+            "p999_ms": float(q[2]), "max_ms": float(v.max())}  # fmt: skip
+
+
+def _phase(recs: Any, first: int, last: int) -> dict[str, Any]:
+    sel = recs[(recs["index"] >= first) & (recs["index"] < last)]
+    ex = sel["exec_ns"].astype(np.float64) / 1e3
+    lat = sel["latency_ns"].astype(np.float64) / 1e3
+    return {
+        "cycles": int(sel.size),
+        "overruns": int(sel["overrun"].sum()),
+        "exec_p50_us": float(np.percentile(ex, 50)) if ex.size else None,
+        "exec_p99_us": float(np.percentile(ex, 99)) if ex.size else None,
+        "wake_latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
+    }
+
+
+def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dict[str, Any]:
+    """Idle phase, then the polling load; return latency and the cycle's cost of the load."""
+    from bench_server.config import load_config
+    from bench_server.config.plant import load_bench_params
+    from bench_server.runtime.timing_log import read_log
+
+    params = load_bench_params(load_config())
+    port, control = _port(), f"tcp://127.0.0.1:{_port()}"
+    res: dict[str, Any] = {
+        "clients": clients,
+        "registers": REGISTERS,
+        "rate_hz": rate_hz,
+        "seconds_per_phase": seconds,
+        "client": "raw asyncio streams, timed from write to the last response byte",
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        (d / "map.toml").write_text(tag_map(params.train.element_names, params.train.shaft_names))
+        (d / "bench.toml").write_text(
+            "[telemetry]\nenabled = false\n"
+            f'[control]\nendpoint = "{control}"\n'
+            "[socketcand]\nport = 0\n"
+            f"[modbus]\nport = {port}\n"
+            "[opcua]\nenabled = false\n"
+            '[plc]\ntag_map_file = "map.toml"\n'
+        )
+        log = d / "t.bstl"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "bench_server", "run", "--config", str(d / "bench.toml"),
+             "--timing-log", str(log)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert proc.stderr is not None
+        try:
+            ready = False
+            t_give_up = time.monotonic() + 60
+            while time.monotonic() < t_give_up:
+                line = proc.stderr.readline()
+                if not line and proc.poll() is not None:
+                    break
+                if line.split()[1:2] == ["modbus"]:
+                    ready = True
+                    break
+            if not ready:
+                res["error"] = f"server did not start: {proc.stderr.read()[-2000:]}"
+                return res
+            time.sleep(1.0)  # past the start-up cycles
+            c0 = _control(control, {"cmd": "status"})["result"]["cycle"]
+            time.sleep(seconds)
+            c1 = _control(control, {"cmd": "status"})["result"]["cycle"]
+            load = asyncio.run(_load(port, clients, rate_hz, seconds))
+            st = _control(control, {"cmd": "status"})["result"]
+            c2 = st["cycle"]
+            res["modbus_counters"] = st["plc"]["fieldbus"]["ModbusEndpoint"]
+            _control(control, {"cmd": "stop"})
+            proc.wait(30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        _, recs = read_log(log)
+    lat = load["latency_s"]
+    res["latency"] = _pct_ms(lat)
+    res["requests_per_s"] = len(lat) / seconds
+    res["late_sends"] = load["late_sends"]
+    res["bad_responses"] = load["bad_responses"]
+    res["client_errors"] = load["errors"]
+    res["idle"] = _phase(recs, c0, c1)
+    res["load"] = _phase(recs, c1, c2)
+    res["extra_overruns"] = res["load"]["overruns"] - res["idle"]["overruns"]
+    p99 = res["latency"]["p99_ms"]
+    res["goal"] = {
+        "p99_le_2ms": p99 is not None and p99 <= 2.0,
+        "no_extra_overruns": res["extra_overruns"] <= 0,
+    }
+    return res
+
+
+if __name__ == "__main__":  # pragma: no cover - manual use
+    print(json.dumps(run(float(sys.argv[1]) if len(sys.argv) > 1 else 30.0), indent=2))
