@@ -1,12 +1,16 @@
 """Modbus/TCP benchmark: request latency under polling load, and what the load costs the cycle.
 
 ``bench-server run`` is started in a subprocess with a 50-register tag map (25 float32 plant
-measurements at input registers 0..49) and Modbus on a free loopback port.  Two phases of
-equal length, taken from the server's own timing log and counters:
+measurements at input registers 0..49) and Modbus on a free loopback port.  Three phases
+of equal length, taken from the server's own timing log and counters:
 
-* ``idle``: nobody connected;
+* ``idle_before``: nobody connected;
 * ``load``: ``clients`` connections, each reading the 50 registers (function 04) at
-  ``rate_hz``, paced on absolute deadlines.
+  ``rate_hz``, paced on absolute deadlines;
+* ``idle_after``: nobody connected again.
+
+``extra_overruns`` compares the load with the quieter of the two idle phases (host noise
+comes and goes; one idle phase alone made the load look better or worse by chance).
 
 Latency is timed per request in the client process from the ``write`` of the request to the
 last byte of the response (raw asyncio streams, no client library in the path); a request
@@ -191,6 +195,8 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
             st = _control(control, {"cmd": "status"})["result"]
             c2 = st["cycle"]
             res["modbus_counters"] = st["plc"]["fieldbus"]["ModbusEndpoint"]
+            time.sleep(seconds)
+            c3 = _control(control, {"cmd": "status"})["result"]["cycle"]
             _control(control, {"cmd": "stop"})
             proc.wait(30)
         finally:
@@ -204,9 +210,11 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
     res["late_sends"] = load["late_sends"]
     res["bad_responses"] = load["bad_responses"]
     res["client_errors"] = load["errors"]
-    res["idle"] = _phase(recs, c0, c1)
+    res["idle_before"] = _phase(recs, c0, c1)
     res["load"] = _phase(recs, c1, c2)
-    res["extra_overruns"] = res["load"]["overruns"] - res["idle"]["overruns"]
+    res["idle_after"] = _phase(recs, c2, c3)
+    quiet = min(res["idle_before"]["overruns"], res["idle_after"]["overruns"])
+    res["extra_overruns"] = res["load"]["overruns"] - quiet
     p99 = res["latency"]["p99_ms"]
     res["goal"] = {
         "p99_le_2ms": p99 is not None and p99 <= 2.0,

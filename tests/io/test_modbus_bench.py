@@ -20,7 +20,7 @@ def test_bench_modbus_json() -> None:
     assert r["latency"]["n"] == 3 * 50 * 2  # every request of every client answered
     assert r["modbus_counters"]["reads"] == r["latency"]["n"]
     assert r["modbus_counters"]["exceptions"] == 0
-    for phase in ("idle", "load"):
+    for phase in ("idle_before", "load", "idle_after"):
         assert r[phase]["cycles"] > 0
         assert r[phase]["exec_p99_us"] is not None
     assert set(r["goal"]) == {"p99_le_2ms", "no_extra_overruns"}
