@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import json
+import os
 import socket
 import struct
 import subprocess
@@ -55,6 +57,15 @@ def _control(endpoint: str, cmd: dict[str, Any]) -> dict[str, Any]:
     finally:
         req.close(0)
     return rep
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def tag_map(element_names: tuple[str, ...], shaft_names: tuple[str, ...]) -> str:
@@ -188,15 +199,19 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
                 res["error"] = f"server did not start: {proc.stderr.read()[-2000:]}"
                 return res
             time.sleep(1.0)  # past the start-up cycles
+            cpu = [_cpu_s(proc.pid)]
             c0 = _control(control, {"cmd": "status"})["result"]["cycle"]
             time.sleep(seconds)
             c1 = _control(control, {"cmd": "status"})["result"]["cycle"]
+            cpu.append(_cpu_s(proc.pid))
             load = asyncio.run(_load(port, clients, rate_hz, seconds))
             st = _control(control, {"cmd": "status"})["result"]
             c2 = st["cycle"]
+            cpu.append(_cpu_s(proc.pid))
             res["modbus_counters"] = st["plc"]["fieldbus"]["ModbusEndpoint"]
             time.sleep(seconds)
             c3 = _control(control, {"cmd": "status"})["result"]["cycle"]
+            cpu.append(_cpu_s(proc.pid))
             _control(control, {"cmd": "stop"})
             proc.wait(30)
         finally:
@@ -213,6 +228,10 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
     res["idle_before"] = _phase(recs, c0, c1)
     res["load"] = _phase(recs, c1, c2)
     res["idle_after"] = _phase(recs, c2, c3)
+    for name, (a, b) in zip(
+        ("idle_before", "load", "idle_after"), itertools.pairwise(cpu), strict=True
+    ):
+        res[name]["server_cpu_percent"] = 100.0 * (b - a) / seconds
     quiet = min(res["idle_before"]["overruns"], res["idle_after"]["overruns"])
     res["extra_overruns"] = res["load"]["overruns"] - quiet
     p99 = res["latency"]["p99_ms"]

@@ -23,6 +23,7 @@ def test_bench_modbus_json() -> None:
     for phase in ("idle_before", "load", "idle_after"):
         assert r[phase]["cycles"] > 0
         assert r[phase]["exec_p99_us"] is not None
+        assert r[phase]["server_cpu_percent"] > 0.0
     assert set(r["goal"]) == {"p99_le_2ms", "no_extra_overruns"}
 
 

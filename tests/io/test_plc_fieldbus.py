@@ -242,6 +242,14 @@ def test_opcua_reads_writes_and_refusals_on_the_same_tags(tmp_path: Path) -> Non
             out["mode"] = await node("mode").read_value()
             out["running"] = await node("running").read_value()
             out["oil_type"] = await node("oil_temperature_c").read_data_type_as_variant_type()
+            seen: list[float] = []
+
+            class Handler:
+                def datachange_notification(self, _node: Any, val: Any, _data: Any) -> None:
+                    seen.append(float(val))
+
+            sub = await cl.create_subscription(20, Handler())
+            await sub.subscribe_data_change(node("w_out_rad_s"))
             sp = node("output_speed_set_rad_s")
             await sp.write_value(ua.Variant(130.0, ua.VariantType.Float))
             for target, value in (
@@ -255,6 +263,8 @@ def test_opcua_reads_writes_and_refusals_on_the_same_tags(tmp_path: Path) -> Non
                 except ua.UaStatusCodeError as err:
                     out.setdefault("codes", []).append(type(err).__name__)  # one class per code
             await asyncio.sleep(1.5)
+            await sub.delete()
+            out["notified"] = seen
             out["w_out_after"] = await node("w_out_rad_s").read_value()
             out["sp_after"] = await sp.read_value()
         return out
@@ -267,6 +277,11 @@ def test_opcua_reads_writes_and_refusals_on_the_same_tags(tmp_path: Path) -> Non
         assert res["codes"] == ["BadOutOfRange", "BadUserAccessDenied", "BadTypeMismatch"]
         assert res["sp_after"] == 130.0
         assert res["w_out_after"] == pytest.approx(130.0, abs=1.0)
+        # a subscription sees the output speed ramp from 100 towards 130 rad/s
+        notified = res["notified"]
+        assert len(notified) >= 10
+        assert notified[-1] == pytest.approx(130.0, abs=1.0)
+        assert min(notified) < 125.0
         # the OPC UA write went through the same PLC command the Modbus map shows
         regs = c.read_holding_registers(1, count=2, device_id=UNIT).registers
         assert f32(c, regs) == 130.0
