@@ -160,7 +160,10 @@ class BenchServer:
             self._image_values = [n for n in self.image.tags if n in VALUE_NAMES]
             measured = plant_value_names(self.params)
             self._image_plant = [(n, *measured[n]) for n in self.image.tags if n in measured]
-            self.image.bind(self._image_values_now)
+            self.image.bind(
+                [*self._image_values, *self._image_inputs, *(n for n, _, _ in self._image_plant)],
+                self._image_values_now,
+            )
 
     # -- control -----------------------------------------------------------------------
     def _gear_pressures(self, gear: str | None) -> tuple[float, ...]:
@@ -253,15 +256,15 @@ class BenchServer:
         )
         setattr(self.plc_in, name, v)
 
-    def _image_values_now(self) -> list[tuple[str, float]]:
+    def _image_values_now(self) -> list[float]:
         """Return the process image's values (asked lazily by the first read after a cycle)."""
         vals = self.plc.values(self.plc_in, self.last)
-        res = [(n, vals[n]) for n in self._image_values]
-        res += [(n, float(getattr(self.plc_in, n))) for n in self._image_inputs]
+        res = [vals[n] for n in self._image_values]
+        res += [float(getattr(self.plc_in, n)) for n in self._image_inputs]
         out = self.last
-        for n, attr, i in self._image_plant:
+        for _, attr, i in self._image_plant:
             v: Any = getattr(out, attr) if out is not None else 0.0
-            res.append((n, float(v[i] if i >= 0 and out is not None else v)))
+            res.append(float(v[i] if i >= 0 and out is not None else v))
         return res
 
     def status(self) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from enum import StrEnum
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Iterable
+    from collections.abc import Callable, Sequence
 
 
 class Table(StrEnum):
@@ -159,10 +159,11 @@ class ProcessImage:
     code: 02 for an address outside a writable tag or a write that splits a tag, 03 for a
     value out of range).
 
-    Publishing can also be lazy: :meth:`bind` a provider of the current values and
-    :meth:`invalidate` the image once per cycle; the first read after that encodes the
-    values once.  The cycle then pays nothing for tags nobody reads, and a read still sees
-    the state of the last completed cycle (reads and cycles share one thread).
+    Publishing can also be lazy: :meth:`bind` the names and a provider of their current
+    values and :meth:`invalidate` the image once per cycle; the first read after that
+    encodes all of them at once (one ``struct.pack``).  The cycle then pays nothing when
+    nobody reads, and a read still sees the state of the last completed cycle (reads and
+    cycles share one thread).
 
     :param tags: the tag map (checked for overlaps).
     """
@@ -170,7 +171,10 @@ class ProcessImage:
     def __init__(self, tags: list[Tag]) -> None:
         """Build the empty image."""
         check_map(tags)
-        self._provider: Callable[[], Iterable[tuple[str, float]]] | None = None
+        self._provider: Callable[[], Sequence[float]] | None = None
+        self._names: tuple[str, ...] = ()
+        self._plan: list[tuple[dict[int, int], int]] = []
+        self._fmt = struct.Struct(">")
         self._stale = False
         self.refreshes = 0
         self.tags = {t.name: t for t in tags}
@@ -181,8 +185,20 @@ class ProcessImage:
                 self._at[(t.table, a)] = t
                 self.words[t.table][a] = 0
 
-    def bind(self, provider: Callable[[], Iterable[tuple[str, float]]]) -> None:
-        """Set the provider of ``(name, value)`` pairs that :meth:`invalidate` refers to."""
+    def bind(self, names: Sequence[str], provider: Callable[[], Sequence[float]]) -> None:
+        """Set the tags refreshed lazily and the provider of their values, in that order."""
+        codes = {DType.BOOL: "H", DType.INT16: "h", DType.UINT16: "H", DType.INT32: "i",
+                 DType.FLOAT32: "f"}  # fmt: skip
+        self._names = tuple(names)
+        self._plan = []
+        fmt = ">"
+        for n in self._names:
+            t = self.tags[n]
+            fmt += codes[t.dtype]
+            order = range(t.width) if t.word_order == "big" else reversed(range(t.width))
+            self._plan += [(self.words[t.table], t.address + i) for i in order]
+        self._fmt = struct.Struct(fmt)
+        self._words = struct.Struct(f">{len(self._plan)}H")
         self._provider = provider
         self._stale = True
 
@@ -194,19 +210,37 @@ class ProcessImage:
         if self._stale and self._provider is not None:
             self._stale = False
             self.refreshes += 1
-            for name, value in self._provider():
-                self.publish(name, value)
+            values = self._provider()
+            raw: list[float] = []
+            try:
+                for n, v in zip(self._names, values, strict=True):
+                    t = self.tags[n]
+                    if t.dtype == DType.BOOL:
+                        raw.append(1 if v else 0)
+                    elif t.dtype == DType.FLOAT32:
+                        raw.append(v / t.scale if t.scale != 1.0 else v)
+                    else:
+                        raw.append(round(v / t.scale))
+                words = self._words.unpack(self._fmt.pack(*raw))
+            except (ValueError, OverflowError, struct.error):  # out of a type: tag by tag
+                for n, v in zip(self._names, values, strict=True):
+                    self.publish(n, v)
+                return
+            for (table, address), w in zip(self._plan, words, strict=True):
+                table[address] = w
 
     def publish(self, name: str, value: float) -> None:
         """Cycle side: store a tag's value (clamped into its type where needed)."""
         t = self.tags[name]
         try:
             words = t.encode(value)
-        except OverflowError:  # beyond float32: saturate
-            words = t.encode(math.copysign(math.inf, value))
-        except ValueError:
-            lo, hi = LIMITS.get(t.dtype, (0, 0))
-            words = t.encode(max(lo, min(hi, round(value / t.scale))) * t.scale)
+        except (ValueError, OverflowError):  # beyond the type (or not a number): saturate
+            if t.dtype == DType.FLOAT32:
+                words = t.encode(math.copysign(math.inf, value))
+            else:
+                lo, hi = LIMITS[t.dtype]
+                n = 0.0 if math.isnan(value) else value / t.scale
+                words = t.encode((lo if n < lo else hi if n > hi else round(n)) * t.scale)
         for i, w in enumerate(words):
             self.words[t.table][t.address + i] = w
 

@@ -146,11 +146,11 @@ def test_lazy_publishing_asks_the_provider_once_per_cycle() -> None:
     state = {"w": 1.5, "n": 7.0}
     calls = []
 
-    def provider() -> list[tuple[str, float]]:
+    def provider() -> list[float]:
         calls.append(1)
-        return list(state.items())
+        return list(state.values())
 
-    img.bind(provider)
+    img.bind(list(state), provider)
     assert img.value("w") == 1.5
     assert img.read(Table.INPUT, 2, 1) == [7]
     assert len(calls) == 1  # two reads, one encoding
@@ -160,3 +160,38 @@ def test_lazy_publishing_asks_the_provider_once_per_cycle() -> None:
     assert len(calls) == 1  # invalidating costs nothing by itself
     assert img.value("w") == 2.5
     assert len(calls) == 2
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(list(DType)),
+            st.sampled_from(["big", "little"]),
+            st.sampled_from([1.0, 0.1, 2.0]),
+            st.one_of(
+                st.floats(allow_nan=True, allow_infinity=True, width=64),
+                st.integers(-(2**40), 2**40).map(float),
+            ),
+        ),
+        min_size=1,
+        max_size=8,
+    )
+)
+def test_batched_refresh_equals_publishing_tag_by_tag(spec: list) -> None:
+    """The one-struct refresh gives the same words as publish(), saturation and NaN included."""
+    tags, vals, a_reg, a_bit = [], [], 0, 0
+    for i, (dt, order, scale, v) in enumerate(spec):
+        if dt == DType.BOOL:
+            tags.append(Tag(f"t{i}", Table.COIL, a_bit, dt))
+            a_bit += 1
+        else:
+            tags.append(Tag(f"t{i}", Table.INPUT, a_reg, dt, scale, order))
+            a_reg += tags[-1].width
+        vals.append(v)
+    lazy, eager = ProcessImage(tags), ProcessImage(tags)
+    lazy.bind([t.name for t in tags], lambda: vals)
+    for t, v in zip(tags, vals, strict=True):
+        eager.publish(t.name, v)
+    for table in (Table.COIL, Table.INPUT):
+        n = a_bit if table == Table.COIL else a_reg
+        assert lazy.read(table, 0, n) == eager.read(table, 0, n)
