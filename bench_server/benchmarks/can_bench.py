@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,15 +31,11 @@ from typing import Any
 
 import can
 import numpy as np
-import zmq
+
+from bench_server.benchmarks.common import control as request
+from bench_server.benchmarks.common import free_port
 
 RATES = (1000, 5000, 10000, 20000)
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _pct(values_s: list[float]) -> dict[str, float | int | None]:
@@ -53,20 +48,6 @@ def _pct(values_s: list[float]) -> dict[str, float | int | None]:
         "max_us": float(v.max()),
         "n": int(v.size),
     }
-
-
-def _control(endpoint: str, cmd: dict[str, Any]) -> dict[str, Any]:
-    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()
-    req = ctx.socket(zmq.REQ)
-    req.setsockopt(zmq.LINGER, 0)
-    req.setsockopt(zmq.RCVTIMEO, 5000)
-    req.connect(endpoint)
-    req.send_json(cmd)
-    rep = req.recv_json()
-    req.close(0)
-    if not isinstance(rep, dict):
-        raise TypeError(f"control reply is not an object: {rep!r}")
-    return rep
 
 
 def _request(bus: can.BusABC, data: bytes, timeout: float = 0.5) -> float | None:
@@ -123,7 +104,7 @@ def tester(bus: can.BusABC, control: str, n_requests: int, flood_s: float) -> di
     # flood
     flood = []
     for rate in RATES:
-        before = _control(control, {"cmd": "status"})["result"]["can"]
+        before = request(control, {"cmd": "status"})["result"]["can"]
         t0 = time.perf_counter()
         n = int(rate * flood_s)
         for i in range(n):
@@ -134,7 +115,7 @@ def tester(bus: can.BusABC, control: str, n_requests: int, flood_s: float) -> di
                 time.sleep(max(0.0, t0 + (i + 1) / rate - time.perf_counter()))
         achieved = n / (time.perf_counter() - t0)
         time.sleep(0.3)
-        after = _control(control, {"cmd": "status"})["result"]["can"]
+        after = request(control, {"cmd": "status"})["result"]["can"]
         got = after["unknown_frames"] - before["unknown_frames"]
         overflow = after["rx_overflow"] - before["rx_overflow"]
         flood.append(
@@ -144,10 +125,10 @@ def tester(bus: can.BusABC, control: str, n_requests: int, flood_s: float) -> di
     out["flood"] = flood
     ok = [f["rate_fps"] for f in flood if f["lost"] == 0]
     out["sustained_fps_without_loss"] = max(ok) if ok else 0
-    status = _control(control, {"cmd": "status"})["result"]
+    status = request(control, {"cmd": "status"})["result"]
     out["server_overruns"] = status["overruns"]
     out["server_cycles"] = status["executed_cycles"]
-    _control(control, {"cmd": "stop"})
+    request(control, {"cmd": "stop"})
     return out
 
 
@@ -158,7 +139,7 @@ def run_virtual(n_requests: int, flood_s: float) -> dict[str, Any]:
     from bench_server.config.plant import load_bench_params
 
     channel = f"bench-{uuid.uuid4().hex}"
-    control = f"tcp://127.0.0.1:{_port()}"
+    control = f"tcp://127.0.0.1:{free_port()}"
     over = {
         "can.channel": (channel, "bench"),
         "control.endpoint": (control, "bench"),
@@ -178,7 +159,7 @@ def run_virtual(n_requests: int, flood_s: float) -> dict[str, Any]:
             result.update(tester(bus, control, n_requests, flood_s))
         except Exception as err:
             result["error"] = f"{type(err).__name__}: {err}"
-            _control(control, {"cmd": "stop"})
+            request(control, {"cmd": "stop"})
         finally:
             bus.shutdown()
 
@@ -193,7 +174,7 @@ def run_virtual(n_requests: int, flood_s: float) -> dict[str, Any]:
 
 def run_socketcand(n_requests: int, flood_s: float) -> dict[str, Any]:
     """Server in a subprocess, tester over python-can's socketcand client."""
-    port, ctl = _port(), _port()
+    port, ctl = free_port(), free_port()
     control = f"tcp://127.0.0.1:{ctl}"
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "t.bstl")

@@ -34,29 +34,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zmq
+
+from bench_server.benchmarks.common import control as request
+from bench_server.benchmarks.common import free_port
 
 REGISTERS = 50
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _control(endpoint: str, cmd: dict[str, Any]) -> dict[str, Any]:
-    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()
-    req = ctx.socket(zmq.REQ)
-    req.setsockopt(zmq.LINGER, 0)
-    req.setsockopt(zmq.RCVTIMEO, 10_000)
-    req.connect(endpoint)
-    try:
-        req.send_json(cmd)
-        rep: dict[str, Any] = req.recv_json()  # type: ignore[assignment]
-    finally:
-        req.close(0)
-    return rep
 
 
 def _cpu_s(pid: int) -> float:
@@ -159,7 +141,7 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
     from bench_server.runtime.timing_log import read_log
 
     params = load_bench_params(load_config())
-    port, control = _port(), f"tcp://127.0.0.1:{_port()}"
+    port, control = free_port(), f"tcp://127.0.0.1:{free_port()}"
     res: dict[str, Any] = {
         "clients": clients,
         "registers": REGISTERS,
@@ -200,19 +182,19 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
                 return res
             time.sleep(1.0)  # past the start-up cycles
             cpu = [_cpu_s(proc.pid)]
-            c0 = _control(control, {"cmd": "status"})["result"]["cycle"]
+            c0 = request(control, {"cmd": "status"})["result"]["cycle"]
             time.sleep(seconds)
-            c1 = _control(control, {"cmd": "status"})["result"]["cycle"]
+            c1 = request(control, {"cmd": "status"})["result"]["cycle"]
             cpu.append(_cpu_s(proc.pid))
             load = asyncio.run(_load(port, clients, rate_hz, seconds))
-            st = _control(control, {"cmd": "status"})["result"]
+            st = request(control, {"cmd": "status"})["result"]
             c2 = st["cycle"]
             cpu.append(_cpu_s(proc.pid))
             res["modbus_counters"] = st["plc"]["fieldbus"]["ModbusEndpoint"]
             time.sleep(seconds)
-            c3 = _control(control, {"cmd": "status"})["result"]["cycle"]
+            c3 = request(control, {"cmd": "status"})["result"]["cycle"]
             cpu.append(_cpu_s(proc.pid))
-            _control(control, {"cmd": "stop"})
+            request(control, {"cmd": "stop"})
             proc.wait(30)
         finally:
             if proc.poll() is None:

@@ -1,0 +1,32 @@
+"""Helpers the benchmarks share: a free loopback port, one control request."""
+
+from __future__ import annotations
+
+import socket
+from typing import Any
+
+import zmq
+
+
+def free_port() -> int:
+    """Return a TCP port that is free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def control(endpoint: str, cmd: dict[str, Any], timeout_s: float = 10.0) -> dict[str, Any]:
+    """Send one request to the server's ZeroMQ control endpoint; return the reply object."""
+    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()
+    req = ctx.socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.setsockopt(zmq.RCVTIMEO, round(timeout_s * 1000))
+    req.connect(endpoint)
+    try:
+        req.send_json(cmd)
+        rep = req.recv_json()
+    finally:
+        req.close(0)
+    if not isinstance(rep, dict):
+        raise TypeError(f"control reply is not an object: {rep!r}")
+    return rep
