@@ -43,6 +43,8 @@ from bench_server.io.control import (
 from bench_server.io.modbus_endpoint import ModbusEndpoint
 from bench_server.io.socketcand import SocketcandServer
 from bench_server.io.telemetry import Publisher
+from bench_server.plant.defects import Defect
+from bench_server.plant.defects import apply as apply_defects
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, Plc, PlcInputs, PlcParams
@@ -75,6 +77,8 @@ class BenchServer:
     inputs: PlantInputs = field(init=False)
     plc: Plc = field(init=False)
     plc_in: PlcInputs = field(init=False)
+    defects: list[Defect] = field(default_factory=list)
+    _dropout: frozenset[str] = frozenset()
     tcu: Tcu = field(init=False)
     uds: UdsServer = field(init=False)
     isotp: IsoTpChannel | None = None
@@ -155,6 +159,9 @@ class BenchServer:
             po.output_speed_set_rad_s,
         )
         self.plant.reset(st.gear, st.output_speed_rad_s, st.hold_pressure_bar)
+        self._good = self.params
+        self._in_shaft, self._out_shaft = tr.i_in, tr.i_out
+        self.set_defects(check_defects(self.cfg, self.params))
         if self.image is not None:
             self._image_inputs = [n for n in self.image.tags if n in INPUT_NAMES]
             self._image_values = [n for n in self.image.tags if n in VALUE_NAMES]
@@ -210,8 +217,48 @@ class BenchServer:
         elif isinstance(req, SetParam):
             self._set(req.name, req.value)
         elif isinstance(req, InjectFault):
-            raise ValueError(f"unknown fault {req.fault!r}: no faults are available yet")  # noqa: TRY004
+            if req.fault == "none":  # the good unit again
+                self.set_defects([])
+            else:
+                new = Defect(req.fault, req.element or "", req.value)
+                keep = [d for d in self.defects if (d.kind, d.element) != (new.kind, new.element)]
+                self.set_defects([*keep, new])
         return self.status()
+
+    def set_defects(self, defects: list[Defect]) -> None:
+        """Make the unit under test the good one with ``defects`` (replacing earlier ones).
+
+        :raises ValueError: naming the bad kind, element, sensor or factor.
+        """
+        names = self.params.train.element_names
+        checked = [d.checked(names) for d in defects]
+        params = apply_defects(self._good, checked)
+        element_defects = any(d.kind != "speed_sensor_dropout" for d in checked)
+        if hasattr(self.plant, "set_params"):
+            self.plant.set_params(params)
+        elif element_defects:
+            raise ValueError("this plant cannot take element defects")
+        self.defects = checked
+        self._dropout = frozenset(d.element for d in checked if d.kind == "speed_sensor_dropout")
+
+    def _tcu_view(self, out: PlantOutputs | None) -> PlantOutputs | None:
+        """Return what the transmission's own speed sensors tell the TCU (dropouts read 0)."""
+        if out is None or not self._dropout:
+            return out
+        d = self._dropout
+        speeds = list(out.shaft_speeds_rad_s)
+        if "input" in d:
+            speeds[self._in_shaft] = 0.0
+        if "output" in d:
+            speeds[self._out_shaft] = 0.0
+        if "intermediate" in d:
+            speeds[self._w_int] = 0.0
+        return replace(
+            out,
+            shaft_speeds_rad_s=tuple(speeds),
+            w_in_rad_s=0.0 if "input" in d else out.w_in_rad_s,
+            w_out_rad_s=0.0 if "output" in d else out.w_out_rad_s,
+        )
 
     def _set(self, name: str, value: float | bool | str) -> None:
         numeric = isinstance(value, int | float) and not isinstance(value, bool)
@@ -305,6 +352,11 @@ class BenchServer:
                 "commands": vars(self.plc_in).copy(),
                 "fieldbus": {type(ep).__name__: ep.status() for ep in self.fieldbus},
             },
+            "uut": {
+                "defects": [
+                    {"kind": d.kind, "element": d.element, "factor": d.factor} for d in self.defects
+                ]
+            },
             "tcu": {
                 "gear": self.tcu.gear,
                 "command_timed_out": self.tcu.timed_out,
@@ -371,7 +423,8 @@ class BenchServer:
             for payload in iso.process():
                 for resp in self.uds.request(payload, t):
                     iso.send(resp)
-        for resp in self.uds.poll(t, self.last):
+        tcu_view = self._tcu_view(self.last)
+        for resp in self.uds.poll(t, tcu_view):
             if iso is not None:
                 iso.send(resp)
         command = None
@@ -385,7 +438,7 @@ class BenchServer:
                     int(values.get("eol_mode", 1.0)),
                 )
         po = self.plc.scan(t, self.plc_in, self.last)
-        valves, pump = self.tcu.step(t, command, self.last)
+        valves, pump = self.tcu.step(t, command, tcu_view)
         self.inputs = PlantInputs(
             valves,
             pump and po.pump_on,
@@ -493,6 +546,20 @@ def plant_value_names(params: BenchParams) -> dict[str, tuple[str, int]]:
         out[f"element_torque_nm.{el}"] = ("element_torque_nm", i)
     for i, sh in enumerate(tr.shaft_names):
         out[f"shaft_speed_rad_s.{sh}"] = ("shaft_speeds_rad_s", i)
+    return out
+
+
+def check_defects(cfg: BenchConfig, params: BenchParams) -> list[Defect]:
+    """Return the configured UUT defects, checked against the transmission.
+
+    :raises ConfigError: naming ``uut.defects.<i>`` and the reason.
+    """
+    out = []
+    for i, d in enumerate(cfg.uut.defects):
+        try:
+            out.append(Defect(d.kind, d.element, d.factor).checked(params.train.element_names))
+        except ValueError as err:
+            raise ConfigError("configuration", f"uut.defects.{i}", str(err)) from err
     return out
 
 

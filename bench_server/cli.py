@@ -132,7 +132,7 @@ def _cpus(text: str) -> tuple[int, ...]:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from bench_server.app import build_image, build_matrix
+    from bench_server.app import build_image, build_matrix, check_defects
     from bench_server.config.plant import load_bench_params
 
     cfg = load_config(args.file)
@@ -141,6 +141,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     if cfg.can.enabled:
         build_matrix(cfg, params, args.file)
     build_image(cfg, args.file, params)
+    check_defects(cfg, params)
     if args.print:
         print(json.dumps(cfg.model_dump(mode="json"), indent=2))
     else:

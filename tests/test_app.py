@@ -108,7 +108,9 @@ def test_control_semantics(params: BenchParams) -> None:
     server.cycle(0)
     assert twin.steps == 0  # paused: no plant step
     assert server.status()["state"] == "paused"
-    with pytest.raises(ValueError, match="unknown fault"):
+    with pytest.raises(ValueError, match="unknown defect 'worn_gears'"):
+        server._apply(InjectFault(cmd="inject_fault", fault="worn_gears", element="K81"))
+    with pytest.raises(ValueError, match="weak_clutch needs a shift element"):
         server._apply(InjectFault(cmd="inject_fault", fault="weak_clutch"))
     for name, value, match in [
         ("input_torque_nm", "a", "finite number"),
@@ -267,3 +269,57 @@ def test_control_stop_command(tmp_path: Path, spawned) -> None:
     assert proc.returncode == 0
     assert os.path.getsize(tmp_path / "t.bstl") > 64
     req.close(0)
+
+
+def test_inject_fault_adds_replaces_and_clears_defects(params: BenchParams) -> None:
+    from bench_server.plant.kernel import FastBench
+
+    plant = FastBench(params)
+    server = BenchServer(load_config(), params, plant)
+    k = params.train.element_names.index("K81")
+    mu = params.elements[k].mu_static
+    r = server._apply(InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81"))
+    assert r["uut"]["defects"] == [{"kind": "weak_clutch", "element": "K81", "factor": 0.7}]
+    assert plant.pk.el[k, 1] == pytest.approx(0.7 * mu)  # the running kernel's mu_static
+    r = server._apply(
+        InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81", value=0.5)
+    )
+    assert r["uut"]["defects"] == [{"kind": "weak_clutch", "element": "K81", "factor": 0.5}]
+    assert plant.pk.el[k, 1] == pytest.approx(0.5 * mu)  # replaced, not compounded
+    server._apply(InjectFault(cmd="inject_fault", fault="speed_sensor_dropout", element="input"))
+    server.cycle(0)
+    server.cycle(1)
+    assert server.tcu.status(server._w_int, 1)["w_in_rpm"] == 0.0  # the TCU's sensor is dead
+    assert server.last is not None
+    assert server.last.w_in_rad_s > 100.0  # the bench (and its PLC) still see the input turn
+    assert server.plc.values(server.plc_in, server.last)["w_in_rad_s"] > 100.0
+    r = server._apply(InjectFault(cmd="inject_fault", fault="none"))
+    assert r["uut"]["defects"] == []
+    assert plant.pk.el[k, 1] == pytest.approx(mu)
+    server.cycle(2)
+    assert server.tcu.status(server._w_int, 1)["w_in_rpm"] > 900.0
+
+
+def test_defects_from_the_configuration_and_their_errors(
+    params: BenchParams, tmp_path: Path
+) -> None:
+    from bench_server.plant.kernel import FastBench
+
+    cfg = load_config(None)
+    good = cfg.model_copy(
+        update={
+            "uut": cfg.uut.model_validate({"defects": [{"kind": "slow_fill", "element": "B05"}]})
+        }
+    )
+    server = BenchServer(good, params, FastBench(params))
+    assert [(d.kind, d.element, d.factor) for d in server.defects] == [("slow_fill", "B05", 2.0)]
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[uut.defects]]\nkind = "weak_clutch"\nelement = "K99"\n')
+    p = subprocess.run(
+        [sys.executable, "-m", "bench_server", "check-config", str(bad)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert p.returncode == 2
+    assert "uut.defects.0" in p.stderr
+    assert "weak_clutch needs a shift element" in p.stderr
+    assert "Traceback" not in p.stderr

@@ -26,6 +26,7 @@ from bench_server.config.server import (
     TcuConfig,
     TelemetryConfig,
     UdsConfig,
+    UutConfig,
 )
 
 
@@ -207,6 +208,7 @@ class BenchConfig(_Model):
     plc: PlcConfig = Field(PlcConfig(), description="bench PLC")
     modbus: ModbusConfig = Field(ModbusConfig(), description="Modbus/TCP server of the PLC")
     opcua: OpcUaConfig = Field(OpcUaConfig(), description="OPC UA server of the PLC")
+    uut: UutConfig = Field(UutConfig(), description="unit under test: defects")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

@@ -255,3 +255,27 @@ class OpcUaConfig(_Model):
     enabled: bool = Field(True, description="serve OPC UA")
     endpoint: str = Field("opc.tcp://127.0.0.1:4840", description="endpoint URL (loopback)")
     namespace_uri: str = Field("urn:bench-server:plc", description="namespace of the tag nodes")
+
+
+class DefectConfig(_Model):
+    """One defect of the unit under test (see ``bench_server/plant/defects.py``)."""
+
+    kind: Literal[
+        "wrong_return_spring", "weak_clutch", "slow_fill", "leaking_actuator",
+        "speed_sensor_dropout",
+    ] = Field(description="what is wrong with the unit")  # fmt: skip
+    element: str = Field(
+        description="shift element (e.g. K81); for speed_sensor_dropout: input, output or "
+        "intermediate"
+    )
+    factor: float | None = Field(
+        None, gt=0.0, le=10.0, description="scale factor; null = the defect's default"
+    )
+
+
+class UutConfig(_Model):
+    """The unit under test: a good transmission, or one with defects."""
+
+    defects: Annotated[tuple[DefectConfig, ...], Strict(False)] = Field(
+        (), description="defects present from the start (inject_fault adds more live)"
+    )

@@ -67,7 +67,7 @@ class SetParam(_Req):
 
 
 class InjectFault(_Req):
-    """Inject a unit-under-test defect (the fault catalogue grows with later issues)."""
+    """Make the unit under test defective (``bench_server.plant.defects``); ``none`` heals it."""
 
     cmd: Literal["inject_fault"]
     fault: str

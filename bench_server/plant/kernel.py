@@ -549,6 +549,27 @@ class FastBench(BatchBench):
         """Allocate one bench at rest."""
         super().__init__(params, 1)
 
+    def set_params(self, params: BenchParams) -> None:
+        """Change the element parameters while running (a UUT defect); the state is kept.
+
+        Only what :class:`Packed` holds per element changes: actuator, valve, friction
+        coefficients.  The gear train and the dynos must be the same.
+
+        :raises ValueError: if the gear train differs.
+        """
+        if params.train != self.params.train:
+            raise ValueError("set_params cannot change the gear train")
+        new = Packed.of(params, self.mx)
+        for name in ("act", "vx", "vy", "vn", "mux", "muy", "mun", "el"):
+            old = getattr(self.pk, name)
+            arr = getattr(new, name)
+            if arr.shape != old.shape:
+                raise ValueError(
+                    f"set_params: table {name} changed shape {old.shape} -> {arr.shape}"
+                )
+            np.copyto(old, arr)
+        self.params = params
+
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         """Advance one cycle; return the outputs at its end."""
         if len(inputs.valve_command_ma) != self.ne:

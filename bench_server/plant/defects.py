@@ -1,0 +1,131 @@
+"""Unit-under-test defects: what a faulty transmission does differently, as parameters.
+
+Each defect is a change of the physical parameters of one shift element, or of one speed
+sensor, so that the plant stays the validated model and a defect is as reproducible as the
+good unit.  The EOL procedures must catch them:
+
+=======================  =========  =========================================================
+kind                     default    what changes
+=======================  =========  =========================================================
+wrong_return_spring      1.2        the return-spring plateaus p_rs^a, p_rs^d and their rises
+                                    scale by ``factor`` (a spring 20 % too stiff)
+weak_clutch              0.7        mu_static and the mu_slip table scale by ``factor``
+slow_fill                2.0        t_gap scales by ``factor`` (a slow fill of the gap)
+leaking_actuator         0.75       the valve's target pressures scale by ``factor``: the
+                                    actuator never reaches the commanded p_set
+speed_sensor_dropout     --         the named sensor (``input``, ``output``, ``intermediate``)
+                                    reads 0 for the TCU and the PLC; the plant is unchanged
+=======================  =========  =========================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+from bench_server.plant.lookup import LookupTable
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from bench_server.plant.bench import BenchParams
+    from bench_server.plant.shift_element import ShiftElementParams
+
+#: defect kind -> default factor (None: not a factor)
+KINDS: dict[str, float | None] = {
+    "wrong_return_spring": 1.2,
+    "weak_clutch": 0.7,
+    "slow_fill": 2.0,
+    "leaking_actuator": 0.75,
+    "speed_sensor_dropout": None,
+}
+SENSORS = ("input", "output", "intermediate")
+
+
+@dataclass(frozen=True, slots=True)
+class Defect:
+    """One defect of the unit under test.
+
+    :param kind: one of :data:`KINDS`.
+    :param element: the shift element (element defects) or the sensor (sensor dropout).
+    :param factor: the scale factor of an element defect; None: the kind's default.
+    """
+
+    kind: str
+    element: str
+    factor: float | None = None
+
+    def checked(self, element_names: Sequence[str]) -> Defect:
+        """Return the defect with its factor filled in.
+
+        :raises ValueError: naming what is wrong (kind, element or factor).
+        """
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown defect {self.kind!r}; defects: {', '.join(KINDS)}")
+        if self.kind == "speed_sensor_dropout":
+            if self.element not in SENSORS:
+                raise ValueError(
+                    f"speed_sensor_dropout needs a sensor ({', '.join(SENSORS)}), "
+                    f"got {self.element!r}"
+                )
+            if self.factor is not None:
+                raise ValueError("speed_sensor_dropout takes no factor")
+            return self
+        if self.element not in element_names:
+            raise ValueError(
+                f"{self.kind} needs a shift element ({', '.join(element_names)}), "
+                f"got {self.element!r}"
+            )
+        factor = KINDS[self.kind] if self.factor is None else self.factor
+        assert factor is not None
+        if not 0.0 < factor <= 10.0:
+            raise ValueError(f"{self.kind} factor must be in (0, 10], got {factor:g}")
+        return replace(self, factor=factor)
+
+
+def _element(d: Defect, names: Sequence[str]) -> int:
+    return list(names).index(d.element)
+
+
+def _scaled(table: LookupTable, factor: float, axis: str) -> LookupTable:
+    if axis == "y":
+        return LookupTable(table.x, tuple(v * factor for v in table.y))
+    return LookupTable(tuple(v * factor for v in table.x), table.y)
+
+
+def _with(e: ShiftElementParams, d: Defect) -> ShiftElementParams:
+    f = d.factor
+    assert f is not None
+    a = e.actuator
+    if d.kind == "wrong_return_spring":
+        a = replace(
+            a,
+            p_rs_apply_bar=a.p_rs_apply_bar * f,
+            dp_rs_apply_bar=a.dp_rs_apply_bar * f,
+            p_rs_release_bar=a.p_rs_release_bar * f,
+            dp_rs_release_bar=a.dp_rs_release_bar * f,
+        )
+        return replace(e, actuator=a)
+    if d.kind == "weak_clutch":
+        return replace(e, mu_static=e.mu_static * f, mu_slip=_scaled(e.mu_slip, f, "y"))
+    if d.kind == "slow_fill":
+        return replace(e, actuator=replace(a, t_gap_s=a.t_gap_s * f))
+    if d.kind == "leaking_actuator":
+        return replace(e, actuator=replace(a, valve=_scaled(a.valve, f, "y")))
+    raise AssertionError(d.kind)  # pragma: no cover - checked() refuses other kinds
+
+
+def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
+    """Return the bench parameters of a unit with ``defects`` (sensor dropouts are not).
+
+    :raises ValueError: for an unknown kind, element or sensor, or a bad factor.
+    """
+    names = params.train.element_names
+    elements = list(params.elements)
+    for d in defects:
+        d = d.checked(names)
+        if d.kind == "speed_sensor_dropout":
+            continue
+        k = _element(d, names)
+        elements[k] = _with(elements[k], d)
+    return replace(params, elements=tuple(elements))
