@@ -32,8 +32,8 @@ experiments: $(VENV)/.runtime
 	$(BIN)/bench-server experiment overlap-shift --config configs/default.toml --out $(OUT)
 
 lint: $(VENV)/.dev
-	$(BIN)/ruff check bench_server tests tools
-	$(BIN)/ruff format --check bench_server tests tools
+	$(BIN)/ruff check bench_server automation tests tools
+	$(BIN)/ruff format --check bench_server automation tests tools
 
 typecheck: $(VENV)/.dev
 	$(BIN)/mypy

@@ -71,3 +71,25 @@ def test_import_direction(package: str, forbidden: tuple[str, ...]) -> None:
     for path in sorted((PKG / package).rglob("*.py")):
         bad = [m for m in _imports(path) if m.startswith(forbidden)]
         assert bad == [], f"{path.relative_to(PKG)} imports {bad}"
+
+
+AUTOMATION = PKG.parent / "automation"
+
+
+@pytest.mark.parametrize(
+    "path", sorted(AUTOMATION.rglob("*.py")), ids=lambda p: str(p.relative_to(AUTOMATION))
+)
+def test_the_reference_automation_is_only_a_client(path: Path) -> None:
+    """It stands for the user's automation: protocols only, never the server's code."""
+    assert not [m for m in _imports(path) if m.split(".")[0] == "bench_server"]
+
+
+def test_the_automation_imports_in_a_fresh_interpreter_without_the_server() -> None:
+    code = (
+        "import sys, importlib\n"
+        "for m in ('automation.cli', 'automation.procedures', 'automation.bench'):\n"
+        "    importlib.import_module(m)\n"
+        "assert not [m for m in sys.modules if m.startswith('bench_server')], 'server imported'\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr

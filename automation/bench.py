@@ -1,0 +1,294 @@
+"""The bench as the automation sees it: the PLC over Modbus/TCP, the TCU over CAN and UDS.
+
+Threads, as a plant's automation would run them: a heartbeat writer for the PLC watchdog
+(every 100 ms), a cyclic sender of the EOL command frames (every 10 ms, alive counter and
+CRC-8/SAE-J1850 over data + id as the DBC says), and python-can's notifier decoding the TCU's
+status frames.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import can
+import cantools
+import isotp
+import udsoncan
+from crccheck.crc import Crc8SaeJ1850  # type: ignore[import-untyped]
+from pymodbus.client import ModbusTcpClient
+from udsoncan.client import Client
+from udsoncan.connections import PythonIsoTpConnection
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+    from automation.plan import Plan
+
+
+class BenchError(RuntimeError):
+    """The bench did not answer as expected (a connection or protocol failure)."""
+
+
+def crc8(data: bytes, frame_id: int) -> int:
+    """CRC-8/SAE-J1850 over the frame with its checksum zeroed and the id (2 bytes, BE)."""
+    return int(Crc8SaeJ1850.calc(data + (frame_id & 0xFFFF).to_bytes(2, "big")))
+
+
+@dataclass
+class PlcActuals:
+    """One read of the PLC's actual values."""
+
+    w_in_rad_s: float
+    w_out_rad_s: float
+    t_in_nm: float
+    t_out_nm: float
+    status_word: int
+    fault_code: int
+    mode: int
+    pressures_bar: dict[str, float]
+
+
+class Plc:
+    """The bench PLC over Modbus/TCP (the shipped register map), with the heartbeat."""
+
+    COILS: ClassVar[dict[str, int]] = {
+        "power_on": 0, "pump_on": 1, "guard_closed": 2, "drives_enable": 3, "estop": 4,
+        "reset": 5,
+    }  # fmt: skip
+
+    def __init__(self, plan: Plan) -> None:
+        """Connect; start beating."""
+        m = plan.modbus
+        self.unit = m.unit_id
+        self.elements = plan.elements
+        self.client = ModbusTcpClient(m.host, port=m.port, timeout=2.0)
+        if not self.client.connect():  # type: ignore[no-untyped-call]
+            raise BenchError(f"no Modbus/TCP server at {m.host}:{m.port}")
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat = 0
+        self._thread = threading.Thread(target=self._heartbeat, name="heartbeat", daemon=True)
+        self._thread.start()
+
+    def _call(self, fn: str, *args: Any, **kw: Any) -> Any:
+        with self._lock:
+            r = getattr(self.client, fn)(*args, device_id=self.unit, **kw)
+        if r.isError():
+            raise BenchError(f"Modbus {fn}{args}: {r}")
+        return r
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(0.1):
+            self._beat = (self._beat + 1) & 0xFFFF
+            try:
+                self._call("write_register", 0, self._beat)
+            except Exception:
+                return
+
+    def set(self, coil: str, on: bool) -> None:
+        """Write one command coil."""
+        self._call("write_coil", self.COILS[coil], on)
+
+    def _f32(self, address: int, value: float) -> None:
+        hi, lo = struct.unpack(">HH", struct.pack(">f", value))
+        self._call("write_registers", address, [hi, lo])
+
+    def output_speed(self, rad_s: float) -> None:
+        """Output machine speed set point."""
+        self._f32(1, rad_s)
+
+    def input_torque(self, nm: float) -> None:
+        """Input machine torque set point."""
+        self._f32(3, nm)
+
+    def actuals(self) -> PlcActuals:
+        """Read speeds, torques, status, fault, mode and the clutch pressures."""
+        regs = self._call("read_input_registers", 0, count=24).registers
+        f = [
+            struct.unpack(">f", struct.pack(">HH", regs[i], regs[i + 1]))[0] for i in range(0, 8, 2)
+        ]
+        p = [
+            struct.unpack(">f", struct.pack(">HH", regs[i], regs[i + 1]))[0]
+            for i in range(12, 24, 2)
+        ]
+        return PlcActuals(f[0], f[1], f[2], f[3], regs[9], regs[10], regs[11],
+                          dict(zip(self.elements, p, strict=True)))  # fmt: skip
+
+    def close(self) -> None:
+        """Stop beating, disconnect."""
+        self._stop.set()
+        self._thread.join(1.0)
+        self.client.close()  # type: ignore[no-untyped-call]
+
+
+class Tcu:
+    """The TCU over CAN: command frames out, status frames in, UDS on request."""
+
+    def __init__(self, plan: Plan) -> None:
+        """Open the bus, load the DBC, start the cyclic command frames."""
+        c = plan.can
+        self.plan = plan
+        db = cantools.database.load_file(str(Path(plan.dbc_file)))
+        if not isinstance(db, cantools.database.can.Database):
+            raise BenchError(f"{plan.dbc_file} is not a CAN database")
+        self.db = db
+        kw: dict[str, Any] = {"interface": c.interface, "channel": c.channel}
+        if c.interface == "socketcand":
+            kw |= {"host": c.host, "port": c.port}
+        try:
+            self.bus = can.Bus(**kw)
+        except Exception as err:
+            raise BenchError(f"cannot open CAN {c.interface}:{c.channel}: {err}") from err
+        self.values: dict[str, float] = {}
+        self.stamp: dict[str, float] = {}
+        self._rx = {self.db.get_message_by_name(m).frame_id: m for m in c.status_messages}
+        self.notifier = can.Notifier(self.bus, [self._on_frame])
+        self.pressures = dict.fromkeys(plan.elements, 0.0)
+        self.pump = True
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._counter = 0
+        self.sent = 0
+        self._thread = threading.Thread(target=self._send_loop, name="eol-cmd", daemon=True)
+        self._thread.start()
+
+    def _on_frame(self, msg: can.Message) -> None:
+        name = self._rx.get(msg.arbitration_id)
+        if name is None or msg.is_extended_id:
+            return
+        try:
+            sig = self.db.decode_message(msg.arbitration_id, bytes(msg.data), decode_choices=False)
+        except Exception:  # a corrupt frame is dropped, as a real ECU would
+            return
+        if not isinstance(sig, dict):
+            return
+        now = time.monotonic()
+        for k, v in sig.items():
+            self.values[f"{name}.{k}"] = float(v)  # type: ignore[arg-type]
+            self.stamp[f"{name}.{k}"] = now
+
+    def command(self, pressures: dict[str, float]) -> None:
+        """Set the pressure commands (bar) the cyclic frames carry from now on."""
+        with self._lock:
+            self.pressures = {e: float(pressures.get(e, 0.0)) for e in self.plan.elements}
+
+    def gear(self, gear: str, bar: float) -> None:
+        """Command a gear's elements at ``bar``, all others released."""
+        els = self.plan.gears[gear]
+        self.command({e: bar for e in els})
+
+    def _frames(self) -> list[can.Message]:
+        c = self.plan.can
+        with self._lock:
+            signals: dict[str, dict[str, float]] = {}
+            for el, target in c.commands.items():
+                msg, sig = target.split(".")
+                signals.setdefault(msg, {})[sig] = self.pressures[el]
+            pump_msg, pump_sig = c.pump_signal.split(".")
+            signals.setdefault(pump_msg, {})[pump_sig] = 1.0 if self.pump else 0.0
+        out = []
+        for name, values in signals.items():
+            m = self.db.get_message_by_name(name)
+            data = {s.name: 0.0 for s in m.signals} | values
+            data["Alive"] = self._counter % 16
+            data["Checksum"] = 0
+            raw = bytes(m.encode(data, strict=False))
+            data["Checksum"] = crc8(raw, m.frame_id)
+            out.append(
+                can.Message(
+                    arbitration_id=m.frame_id,
+                    data=bytes(m.encode(data, strict=False)),
+                    is_extended_id=False,
+                )
+            )
+        self._counter += 1
+        return out
+
+    def _send_loop(self) -> None:
+        period = self.plan.can.command_period_s
+        nxt = time.monotonic()
+        while not self._stop.is_set():
+            for msg in self._frames():
+                try:
+                    self.bus.send(msg, timeout=0.1)
+                    self.sent += 1
+                except can.CanError:
+                    pass  # the TCU's timeout will say so
+            nxt += period
+            delay = nxt - time.monotonic()
+            if delay < -period:  # fell far behind: resynchronise, do not burst
+                nxt = time.monotonic()
+            elif delay > 0:
+                time.sleep(delay)
+
+    def signal(self, name: str, max_age_s: float = 0.5) -> float:
+        """Return the latest value of ``Message.Signal`` (fresh within ``max_age_s``)."""
+        t = self.stamp.get(name)
+        if t is None or time.monotonic() - t > max_age_s:
+            raise BenchError(f"no fresh {name} from the TCU")
+        return self.values[name]
+
+    def uds(self) -> Client:
+        """Return a udsoncan client over can-isotp on this bus (a context manager)."""
+        u = self.plan.uds
+        address = isotp.Address(
+            isotp.AddressingMode.Normal_11bits, txid=u.request_id, rxid=u.response_id
+        )
+        stack = isotp.NotifierBasedCanStack(
+            self.bus, self.notifier, address=address,
+            params={"blocking_send": True, "stmin": 0, "blocksize": 8},
+        )  # fmt: skip
+        cfg = dict(udsoncan.configs.default_client_config)
+        cfg["p2_timeout"] = u.p2_timeout_s
+        cfg["p2_star_timeout"] = u.p2_star_timeout_s
+        cfg["use_server_timing"] = False
+        mask = u.key_mask
+
+        def key(level: int, seed: bytes, params: object) -> bytes:  # udsoncan's keywords
+            return (int.from_bytes(seed, "big") ^ mask).to_bytes(4, "big")
+
+        cfg["security_algo"] = key
+        cfg["input_output"] = {0x0201 + k: ">H" for k in range(len(self.plan.elements))}
+        return Client(PythonIsoTpConnection(stack), config=cfg)  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        """Stop the command frames, the notifier and the bus."""
+        self._stop.set()
+        self._thread.join(1.0)
+        self.notifier.stop()
+        self.bus.shutdown()
+
+
+class Bench:
+    """Both sides of the bench, opened from a plan."""
+
+    def __init__(self, plan: Plan) -> None:
+        """Connect to the PLC and the TCU."""
+        self.plan = plan
+        self.plc = Plc(plan)
+        try:
+            self.tcu = Tcu(plan)
+        except Exception:
+            self.plc.close()
+            raise
+
+    def wait(self, seconds: float) -> None:
+        """Let the bench run (real time)."""
+        time.sleep(seconds)
+
+    def sample(self, seconds: float, every_s: float = 0.02) -> Iterator[PlcActuals]:
+        """PLC actual values every ``every_s`` for ``seconds``."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            yield self.plc.actuals()
+            time.sleep(every_s)
+
+    def close(self) -> None:
+        """Disconnect everything."""
+        self.tcu.close()
+        self.plc.close()

@@ -1,0 +1,163 @@
+"""The test plan: where the bench is, the design data, and the limits of every procedure (TOML)."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Modbus(_M):
+    """The bench PLC's Modbus/TCP server."""
+
+    host: str = "127.0.0.1"
+    port: int = 5020
+    unit_id: int = 1
+
+
+class Can(_M):
+    """The CAN bus and the command/status frames of the DBC."""
+
+    interface: str = "socketcand"
+    channel: str = "vcan0"
+    host: str = "127.0.0.1"
+    port: int = 29536
+    command_period_s: float = Field(0.01, gt=0.0)
+    commands: dict[str, str] = Field(description="element -> Message.Signal of its command")
+    pump_signal: str = "EOL_Cmd_B.PumpEnable"
+    status_messages: tuple[str, ...] = ("TCU_Speeds", "TCU_Pressures_A", "TCU_Pressures_B")
+
+
+class Uds(_M):
+    """UDS addressing, timing and the security key mask."""
+
+    request_id: int = 0x7E1
+    response_id: int = 0x7E9
+    key_mask: int = 0x5A3C96E1
+    p2_timeout_s: float = 2.0
+    p2_star_timeout_s: float = 20.0
+
+
+class Init(_M):
+    """Operating point of the bench for the procedures."""
+
+    gear: str = "3"
+    hold_bar: float = 12.0
+    output_speed_rad_s: float = 100.0
+    input_torque_nm: float = 50.0
+    speed_tolerance_rad_s: float = 2.0
+    settle_s: float = 0.5
+    timeout_s: float = 10.0
+
+
+class RatioCheck(_M):
+    """Ratio and pressure check per gear."""
+
+    gears: tuple[str, ...]
+    hold_bar: float = 12.0
+    settle_s: float = 1.2
+    sample_s: float = 0.2
+    steady_timeout_s: float = 5.0
+    tolerance: float = 0.002
+    pressure_tolerance_bar: float = 0.5
+
+
+class PlateauCheck(_M):
+    """Return-spring plateau limits (UDS routine 0x0202)."""
+
+    elements: tuple[str, ...]
+    apply_bar: tuple[float, float]
+    release_bar: tuple[float, float]
+
+
+class OverlapUpshift(_M):
+    """Overlapping upshift (UDS routine 0x0201) and its synchronisation time."""
+
+    from_gear: str = "3"
+    to_gear: str = "4"
+    tau_ms: int = 250
+    sync_time_ms: tuple[float, float]
+
+
+class LoadReversal(_M):
+    """Drive/coast torque reversal at reduced pressure."""
+
+    gear: str = "3"
+    hold_bar: float = 6.0
+    torque_nm: float = 185.0
+    settle_s: float = 0.6
+    sample_s: float = 0.2
+    tolerance: float = 0.002
+
+
+class SpeedSensors(_M):
+    """The TCU's speed sensors against the bench."""
+
+    gear: str = "3"
+    w_int_per_w_out: float
+    tolerance: float = 0.01
+
+
+class Plan(_M):
+    """A whole test plan."""
+
+    name: str
+    dbc_file: str
+    elements: tuple[str, ...]
+    gears: dict[str, tuple[str, ...]]
+    ratios: dict[str, float]
+    procedures: tuple[str, ...]
+    modbus: Modbus = Modbus()
+    can: Can
+    uds: Uds = Uds()
+    init: Init = Init()
+    ratio_check: RatioCheck
+    plateau_check: PlateauCheck
+    overlap_upshift: OverlapUpshift
+    load_reversal: LoadReversal = LoadReversal()
+    speed_sensors: SpeedSensors
+
+
+class PlanError(ValueError):
+    """A plan that cannot be used; the message names the file and the field."""
+
+
+def load_plan(path: str | Path, **overrides: object) -> Plan:
+    """Read a plan; ``dbc_file`` is relative to the plan file.
+
+    :param overrides: dotted ``section.field`` values that replace the file's (CLI options).
+    :raises PlanError: naming the file, the field and the reason.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise PlanError(f"{path}: {err}") from err
+    for dotted, value in overrides.items():
+        *parents, leaf = dotted.split(".")
+        node = data
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    data["dbc_file"] = str((path.parent / data.get("dbc_file", "")).resolve())
+    try:
+        plan = Plan.model_validate(data)
+    except ValidationError as err:
+        e = err.errors()[0]
+        field = ".".join(str(x) for x in e["loc"])
+        raise PlanError(f"{path}: {field}: {e['msg']}") from err
+    unknown = [p for p in plan.procedures if p not in PROCEDURE_NAMES]
+    if unknown:
+        raise PlanError(f"{path}: procedures: unknown {unknown}; known: {list(PROCEDURE_NAMES)}")
+    return plan
+
+
+PROCEDURE_NAMES = (
+    "init", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
+    "load_reversal", "speed_sensors",
+)  # fmt: skip

@@ -1,0 +1,240 @@
+"""The EOL procedures, run in real time against the bench; each returns a verdict per step.
+
+* ``init``: PLC to Running (power, pump, guard, reset edge, drives), output speed control at
+  the plan's speed, input torque applied, the start gear engaged over CAN.
+* ``ratio_check`` (+ ``pressure_check`` from the same pass): per gear, its elements at the hold
+  pressure over CAN; after settling, R_T = w_in / w_out from the bench's dyno speeds (Modbus)
+  against the design ratio, and every engaged element's measured pressure against the command.
+* ``plateau_check``: UDS routine 0x0202 per element (slow pressure ramp in the TCU): apply and
+  release plateau levels against limits (paper 2.1).
+* ``overlap_upshift``: UDS routine 0x0201 with sleep time tau (paper 3): synchronisation time.
+* ``load_reversal``: in a gear at reduced pressure, +T then -T on the input: R_T must hold
+  (no element slips; paper 2.3).
+* ``speed_sensors``: the TCU's own speed signals (CAN) against the bench's (Modbus).
+"""
+
+from __future__ import annotations
+
+import statistics
+import struct
+import time
+from typing import TYPE_CHECKING
+
+from automation.bench import BenchError
+from automation.report import Procedure, Step
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from automation.bench import Bench
+
+RPM = 60.0 / (2.0 * 3.141592653589793)
+MODE_RUNNING, MODE_FAULT, MODE_ESTOP = 3, 4, 5
+
+
+def _wait_for(pred: Callable[[], bool], timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def init(b: Bench) -> list[Step]:
+    """Bring the bench to Running at the plan's operating point."""
+    p = b.plan.init
+    plc = b.plc
+    b.tcu.gear(p.gear, p.hold_bar)
+    plc.output_speed(p.output_speed_rad_s)
+    plc.input_torque(p.input_torque_nm)
+    for coil in ("power_on", "pump_on", "guard_closed"):
+        plc.set(coil, True)
+    plc.set("estop", False)
+    plc.set("drives_enable", False)
+    time.sleep(0.3)  # the heartbeat is alive by now: a reset can clear a watchdog fault
+    for _ in range(5):  # a rising edge of reset clears a latched fault (or e-stop)
+        if plc.actuals().mode not in (MODE_FAULT, MODE_ESTOP):
+            break
+        plc.set("reset", True)
+        time.sleep(0.1)
+        plc.set("reset", False)
+        time.sleep(0.1)
+    plc.set("drives_enable", True)
+    running = _wait_for(lambda: plc.actuals().mode == MODE_RUNNING, p.timeout_s)
+    at_speed = _wait_for(
+        lambda: abs(plc.actuals().w_out_rad_s - p.output_speed_rad_s) < p.speed_tolerance_rad_s,
+        p.timeout_s,
+    )
+    time.sleep(p.settle_s)  # the speed controller settles after the ramp
+    a = plc.actuals()
+    return [
+        Step("mode running", float(a.mode), MODE_RUNNING, MODE_RUNNING,
+             message="" if running else f"fault code {a.fault_code}"),
+        Step("output speed", a.w_out_rad_s, p.output_speed_rad_s - p.speed_tolerance_rad_s,
+             p.output_speed_rad_s + p.speed_tolerance_rad_s, "rad/s",
+             "" if at_speed else "not at speed in time"),
+    ]  # fmt: skip
+
+
+def _ratio(b: Bench, seconds: float) -> tuple[float, dict[str, float]]:
+    rs, ps = [], []
+    for a in b.sample(seconds):
+        if abs(a.w_out_rad_s) > 1.0:
+            rs.append(a.w_in_rad_s / a.w_out_rad_s)
+        ps.append(a.pressures_bar)
+    if not rs:
+        raise BenchError("output not turning: no ratio")
+    mean_p = {e: statistics.fmean(p[e] for p in ps) for e in ps[0]}
+    return statistics.fmean(rs), mean_p
+
+
+def _steady(
+    b: Bench, settle_s: float, sample_s: float, tolerance: float, timeout_s: float
+) -> tuple[float, dict[str, float]]:
+    """Wait ``settle_s``, then sample until two windows agree within ``tolerance / 4``."""
+    b.wait(settle_s)
+    r, p = _ratio(b, sample_s)
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        r2, p2 = _ratio(b, sample_s)
+        if abs(r2 - r) <= abs(r) * tolerance / 4:
+            return r2, p2
+        r, p = r2, p2
+    return r, p
+
+
+def ratio_and_pressures(b: Bench) -> tuple[list[Step], list[Step]]:
+    """Ratio check in every plan gear; the measured pressures of the same pass."""
+    c = b.plan.ratio_check
+    ratios, pressures = [], []
+    for g in c.gears:
+        b.tcu.gear(g, c.hold_bar)
+        r, p = _steady(b, c.settle_s, c.sample_s, c.tolerance, c.steady_timeout_s)
+        design = b.plan.ratios[g]
+        lo, hi = sorted((design * (1 - c.tolerance), design * (1 + c.tolerance)))
+        ratios.append(Step(f"gear {g} ratio", r, lo, hi))
+        for e in b.plan.gears[g]:
+            pressures.append(
+                Step(f"gear {g} {e} pressure", p[e], c.hold_bar - c.pressure_tolerance_bar,
+                     c.hold_bar + c.pressure_tolerance_bar, "bar")
+            )  # fmt: skip
+    b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
+    b.wait(c.settle_s)
+    return ratios, pressures
+
+
+def _unlocked(client: object) -> None:
+    client.change_session(3)  # type: ignore[attr-defined]
+    client.unlock_security_access(1)  # type: ignore[attr-defined]
+
+
+def plateau_check(b: Bench) -> list[Step]:
+    """UDS 0x0202 on each plan element: apply and release plateau levels."""
+    c = b.plan.plateau_check
+    steps = []
+    with b.tcu.uds() as client:
+        _unlocked(client)
+        for e in c.elements:
+            k = b.plan.elements.index(e)
+            resp = client.start_routine(0x0202, data=bytes((k,)))
+            rec = resp.service_data.routine_status_record
+            status, apply_mbar, _a_slope, release_mbar, _r_slope = struct.unpack(">BHhHh", rec)
+            msg = "" if status == 0 else "no plateau found"
+            steps.append(Step(f"{e} apply plateau", apply_mbar / 1e3 if status == 0 else None,
+                              *c.apply_bar, "bar", msg))  # fmt: skip
+            steps.append(Step(f"{e} release plateau", release_mbar / 1e3 if status == 0 else None,
+                              *c.release_bar, "bar", msg))  # fmt: skip
+        client.change_session(1)  # back to default: the TCU takes its elements back
+    return steps
+
+
+def overlap_upshift(b: Bench) -> list[Step]:
+    """UDS 0x0201: the overlapping upshift with the plan's tau; its synchronisation time."""
+    c = b.plan.overlap_upshift
+    code = {"R": 10}
+    b.tcu.gear(c.from_gear, b.plan.init.hold_bar)
+    b.wait(1.0)
+    with b.tcu.uds() as client:
+        _unlocked(client)
+        opt = bytes(
+            (code.get(c.from_gear, 0) or int(c.from_gear), code.get(c.to_gear, 0) or int(c.to_gear))
+        ) + c.tau_ms.to_bytes(2, "big")
+        resp = client.start_routine(0x0201, data=opt)
+        status, sync_ms, _tau = struct.unpack(">BHH", resp.service_data.routine_status_record)
+        client.change_session(1)  # ends the routine's element overrides
+    b.tcu.gear(c.to_gear, b.plan.init.hold_bar)
+    b.wait(0.5)
+    return [
+        Step(f"{c.from_gear}->{c.to_gear} tau {c.tau_ms} ms synchronised", float(status == 0),
+             1.0, 1.0),
+        Step("synchronisation time", float(sync_ms) if status == 0 else None,
+             *c.sync_time_ms, "ms"),
+    ]  # fmt: skip
+
+
+def load_reversal(b: Bench) -> list[Step]:
+    """+T then -T on the input in a gear at reduced pressure: the ratio must hold."""
+    c = b.plan.load_reversal
+    design = b.plan.ratios[c.gear]
+    lo, hi = sorted((design * (1 - c.tolerance), design * (1 + c.tolerance)))
+    b.tcu.gear(c.gear, c.hold_bar)
+    b.wait(c.settle_s)
+    steps = []
+    for sign, label in ((1.0, "drive"), (-1.0, "coast")):
+        b.plc.input_torque(sign * c.torque_nm)
+        b.wait(c.settle_s)
+        r, _ = _ratio(b, c.sample_s)
+        steps.append(Step(f"gear {c.gear} {label} {sign * c.torque_nm:+.0f} N*m ratio", r, lo, hi))
+    b.plc.input_torque(b.plan.init.input_torque_nm)
+    b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
+    b.wait(c.settle_s)
+    return steps
+
+
+def speed_sensors(b: Bench) -> list[Step]:
+    """Compare the TCU's speed signals with the bench's dyno speeds."""
+    c = b.plan.speed_sensors
+    b.tcu.gear(c.gear, b.plan.init.hold_bar)
+    b.wait(1.0)
+    a = b.plc.actuals()
+    tcu = {
+        "input": b.tcu.signal("TCU_Speeds.W_In") / RPM,
+        "output": b.tcu.signal("TCU_Speeds.W_Out") / RPM,
+        "intermediate": b.tcu.signal("TCU_Speeds.W_Int") / RPM,
+    }
+    expect = {
+        "input": a.w_in_rad_s,
+        "output": a.w_out_rad_s,
+        "intermediate": a.w_out_rad_s * c.w_int_per_w_out,
+    }
+    steps = []
+    for name, want in expect.items():
+        tol = abs(want) * c.tolerance + 1.0  # 1 rad/s: the 0.5 rpm resolution and sampling
+        steps.append(Step(f"{name} speed sensor", tcu[name], want - tol, want + tol, "rad/s"))
+    return steps
+
+
+def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
+    """Run the named procedures in order; a procedure that raises records the error."""
+    out: list[Procedure] = []
+    gear_pass: tuple[list[Step], list[Step]] | None = None
+    table: dict[str, Callable[[Bench], list[Step]]] = {
+        "init": init, "plateau_check": plateau_check, "overlap_upshift": overlap_upshift,
+        "load_reversal": load_reversal, "speed_sensors": speed_sensors,
+    }  # fmt: skip
+    for name in names:
+        t0 = time.monotonic()
+        proc = Procedure(name)
+        try:
+            if name in ("ratio_check", "pressure_check"):
+                if gear_pass is None:
+                    gear_pass = ratio_and_pressures(b)
+                proc.steps = gear_pass[0] if name == "ratio_check" else gear_pass[1]
+            else:
+                proc.steps = table[name](b)
+        except Exception as err:
+            proc.error = f"{type(err).__name__}: {err}"
+        proc.duration_s = time.monotonic() - t0
+        out.append(proc)
+    return out
