@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -101,6 +102,8 @@ class SpeedSensors(_M):
     gear: str = "3"
     w_int_per_w_out: float
     tolerance: float = 0.01
+    settle_s: float = 1.0
+    max_age_s: float = 0.5
 
 
 class Plan(_M):
@@ -127,6 +130,28 @@ class PlanError(ValueError):
     """A plan that cannot be used; the message names the file and the field."""
 
 
+def _merge(base: dict[str, object], top: dict[str, object]) -> dict[str, object]:
+    out = dict(base)
+    for k, v in top.items():
+        b = out.get(k)
+        out[k] = _merge(b, v) if isinstance(b, dict) and isinstance(v, dict) else v
+    return out
+
+
+def _read(path: Path, depth: int = 0) -> dict[str, object]:
+    """Read a plan file; with ``extends = "other.toml"`` it starts from that plan."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise PlanError(f"{path}: {err}") from err
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or depth > 4:
+        raise PlanError(f"{path}: extends: a plan file name (at most 4 levels)")
+    return _merge(_read(path.parent / base, depth + 1), data)
+
+
 def load_plan(path: str | Path, **overrides: object) -> Plan:
     """Read a plan; ``dbc_file`` is relative to the plan file.
 
@@ -134,10 +159,7 @@ def load_plan(path: str | Path, **overrides: object) -> Plan:
     :raises PlanError: naming the file, the field and the reason.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise PlanError(f"{path}: {err}") from err
+    data: dict[str, Any] = _read(path)
     for dotted, value in overrides.items():
         *parents, leaf = dotted.split(".")
         node = data

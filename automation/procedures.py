@@ -196,12 +196,12 @@ def speed_sensors(b: Bench) -> list[Step]:
     """Compare the TCU's speed signals with the bench's dyno speeds."""
     c = b.plan.speed_sensors
     b.tcu.gear(c.gear, b.plan.init.hold_bar)
-    b.wait(1.0)
+    b.wait(c.settle_s)
     a = b.plc.actuals()
     tcu = {
-        "input": b.tcu.signal("TCU_Speeds.W_In") / RPM,
-        "output": b.tcu.signal("TCU_Speeds.W_Out") / RPM,
-        "intermediate": b.tcu.signal("TCU_Speeds.W_Int") / RPM,
+        "input": b.tcu.signal("TCU_Speeds.W_In", c.max_age_s) / RPM,
+        "output": b.tcu.signal("TCU_Speeds.W_Out", c.max_age_s) / RPM,
+        "intermediate": b.tcu.signal("TCU_Speeds.W_Int", c.max_age_s) / RPM,
     }
     expect = {
         "input": a.w_in_rad_s,

@@ -48,7 +48,7 @@ def main() -> int:
     server = subprocess.Popen(
         [sys.executable, "-m", "bench_server", "run", "--can-interface", "socketcan",
          "--can-channel", CHANNEL, "--timing-log", "/tmp/vcan-smoke.bstl", "--control", CONTROL,
-         "--telemetry", "tcp://127.0.0.1:*", "--socketcand-port", "0", "--modbus-port", "0",
+         "--telemetry", "tcp://127.0.0.1:*", "--socketcand-port", "0", "--modbus-port", "5020",
          "--no-opcua"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -63,6 +63,14 @@ def main() -> int:
             if server.poll() is not None:
                 break
             time.sleep(0.5)
+        # the reference automation (a shorter plan) over socketcan vcan0 and Modbus/TCP
+        auto = subprocess.run(
+            [sys.executable, "-m", "automation", "run", "automation/plans/guest.toml",
+             "--can-channel", CHANNEL, "--json", "/tmp/vcan-automation.json"],
+            capture_output=True, text=True, timeout=900,
+        )  # fmt: skip
+        results["automation_exit"] = auto.returncode
+        results["automation"] = auto.stdout.strip().splitlines()[-6:]
         # UDS with udsoncan over can-isotp on the real kernel
         bus = can.Bus(interface="socketcan", channel=CHANNEL)
         notifier = can.Notifier(bus, [])
@@ -87,6 +95,7 @@ def main() -> int:
             results["io"] = (
                 client.io_control(0x0201, control_param=3, values=[3000]).get_payload().hex()
             )
+            client.change_session(1)  # ends the override
         notifier.stop()
         bus.shutdown()
         # can-utils through the kernel: a command frame in, status frames out
@@ -104,7 +113,8 @@ def main() -> int:
         server.wait(120)
         results["server_exit"] = server.returncode
         ok = (
-            results["vin"] == "WDD2050001A000001"
+            results["automation_exit"] == 0
+            and results["vin"] == "WDD2050001A000001"
             and results["io"].startswith("6f020103")
             and results["candump_181_frames"] == 3
             and results["matrix"]["rx_ok"] >= 1
