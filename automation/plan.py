@@ -73,7 +73,9 @@ class PlateauCheck(_M):
 
     elements: tuple[str, ...]
     apply_bar: tuple[float, float]
+    apply_slope_bar_s: tuple[float, float]
     release_bar: tuple[float, float]
+    release_slope_bar_s: tuple[float, float]
 
 
 class OverlapUpshift(_M):
@@ -83,6 +85,8 @@ class OverlapUpshift(_M):
     to_gear: str = "4"
     tau_ms: int = 250
     sync_time_ms: tuple[float, float]
+    max_torque_dip_nm: float
+    max_torque_peak_nm: float
 
 
 class LoadReversal(_M):

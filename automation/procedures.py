@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import statistics
 import struct
+import threading
 import time
 from typing import TYPE_CHECKING
 
@@ -130,7 +131,7 @@ def _unlocked(client: object) -> None:
 
 
 def plateau_check(b: Bench) -> list[Step]:
-    """UDS 0x0202 on each plan element: apply and release plateau levels."""
+    """UDS 0x0202 on each plan element: apply and release plateau levels and slopes."""
     c = b.plan.plateau_check
     steps = []
     with b.tcu.uds() as client:
@@ -139,28 +140,51 @@ def plateau_check(b: Bench) -> list[Step]:
             k = b.plan.elements.index(e)
             resp = client.start_routine(0x0202, data=bytes((k,)))
             rec = resp.service_data.routine_status_record
-            status, apply_mbar, _a_slope, release_mbar, _r_slope = struct.unpack(">BHhHh", rec)
-            msg = "" if status == 0 else "no plateau found"
-            steps.append(Step(f"{e} apply plateau", apply_mbar / 1e3 if status == 0 else None,
-                              *c.apply_bar, "bar", msg))  # fmt: skip
-            steps.append(Step(f"{e} release plateau", release_mbar / 1e3 if status == 0 else None,
-                              *c.release_bar, "bar", msg))  # fmt: skip
+            status, a_mbar, a_slope, r_mbar, r_slope = struct.unpack(">BHhHh", rec)
+            ok = status == 0
+            msg = "" if ok else "no plateau found"
+            for label, v, lim, unit in (
+                ("apply plateau", a_mbar / 1e3, c.apply_bar, "bar"),
+                ("apply slope", a_slope / 1e3, c.apply_slope_bar_s, "bar/s"),
+                ("release plateau", r_mbar / 1e3, c.release_bar, "bar"),
+                ("release slope", r_slope / 1e3, c.release_slope_bar_s, "bar/s"),
+            ):
+                steps.append(Step(f"{e} {label}", v if ok else None, *lim, unit, msg))
         client.change_session(1)  # back to default: the TCU takes its elements back
     return steps
 
 
 def overlap_upshift(b: Bench) -> list[Step]:
-    """UDS 0x0201: the overlapping upshift with the plan's tau; its synchronisation time."""
+    """UDS 0x0201: the overlapping upshift with the plan's tau; sync time and strain."""
     c = b.plan.overlap_upshift
     code = {"R": 10}
     b.tcu.gear(c.from_gear, b.plan.init.hold_bar)
     b.wait(1.0)
+    before = b.plc.actuals().t_out_nm
+    torques: list[float] = []
+    done = threading.Event()
+
+    def watch() -> None:  # the output shaft's torque during the shift: the drivetrain's strain
+        while not done.is_set():
+            try:
+                torques.append(b.plc.actuals().t_out_nm)
+            except BenchError:
+                return
+            time.sleep(0.005)
+
+    watcher = threading.Thread(target=watch, name="strain", daemon=True)
     with b.tcu.uds() as client:
         _unlocked(client)
-        opt = bytes(
-            (code.get(c.from_gear, 0) or int(c.from_gear), code.get(c.to_gear, 0) or int(c.to_gear))
-        ) + c.tau_ms.to_bytes(2, "big")
-        resp = client.start_routine(0x0201, data=opt)
+        gears = (
+            code.get(c.from_gear, 0) or int(c.from_gear),
+            code.get(c.to_gear, 0) or int(c.to_gear),
+        )
+        watcher.start()
+        try:
+            resp = client.start_routine(0x0201, data=bytes(gears) + c.tau_ms.to_bytes(2, "big"))
+        finally:
+            done.set()
+            watcher.join(2.0)
         status, sync_ms, _tau = struct.unpack(">BHH", resp.service_data.routine_status_record)
         client.change_session(1)  # ends the routine's element overrides
     b.tcu.gear(c.to_gear, b.plan.init.hold_bar)
@@ -170,6 +194,11 @@ def overlap_upshift(b: Bench) -> list[Step]:
              1.0, 1.0),
         Step("synchronisation time", float(sync_ms) if status == 0 else None,
              *c.sync_time_ms, "ms"),
+        # strain: how far the output torque left its value before the shift, either way
+        Step("output torque dip", before - min(torques) if torques else None,
+             None, c.max_torque_dip_nm, "N*m"),
+        Step("output torque peak", max(torques) - before if torques else None,
+             None, c.max_torque_peak_nm, "N*m"),
     ]  # fmt: skip
 
 

@@ -145,6 +145,7 @@ def test_plant_failure_stops_with_exit_1_and_flushed_log(
             "telemetry": replace_model(cfg.telemetry, enabled=False),
             "control": replace_model(cfg.control, enabled=False),
             "modbus": replace_model(cfg.modbus, port=0),
+            "socketcand": replace_model(cfg.socketcand, port=0),
             "opcua": replace_model(cfg.opcua, endpoint="opc.tcp://127.0.0.1:0"),
         }
     )
@@ -169,7 +170,8 @@ def _spawn(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
             sys.executable, "-m", "bench_server", "run",
             "--timing-log", str(tmp_path / "t.bstl"),
             "--telemetry", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
-            "--modbus-port", "0", "--opcua-endpoint", "opc.tcp://127.0.0.1:0", *extra,
+            "--modbus-port", "0", "--opcua-endpoint", "opc.tcp://127.0.0.1:0",
+            "--socketcand-port", "0", *extra,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -3,7 +3,8 @@
 The server runs as a subprocess (socketcand on loopback for CAN, Modbus/TCP for the PLC); the
 automation runs as ``python -m automation`` in another. The good unit passes every procedure;
 each UUT defect, injected live over the control socket, is caught by the procedure that should
-catch it while the others pass. Then SIGTERM, and the timing log must be flushed and readable.
+catch it (and, where the physics shows it twice, by one more); all others pass. Then
+SIGTERM, and the timing log must be flushed and readable.
 """
 
 from __future__ import annotations
@@ -31,13 +32,16 @@ PLAN = ROOT / "automation" / "plans" / "smoke.toml"
 PROCEDURES = ("init", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
               "load_reversal", "speed_sensors")  # fmt: skip
 
-#: defect (kind, element) -> the procedure that must catch it (README: detection matrix)
+#: defect (kind, element) -> the procedures that fail on it (README: detection matrix). The
+#: first is the one meant to catch it; a second one sees the same physics: a slow fill also
+#: flattens the plateau (slope = rise / t_gap), and a leaking actuator's release plateau
+#: never stands out above the falling command, so 0x0202 finds none.
 MATRIX = {
-    ("wrong_return_spring", "K81"): "plateau_check",
-    ("weak_clutch", "K81"): "load_reversal",
-    ("slow_fill", "K27"): "overlap_upshift",
-    ("leaking_actuator", "K38"): "pressure_check",
-    ("speed_sensor_dropout", "intermediate"): "speed_sensors",
+    ("wrong_return_spring", "K81"): {"plateau_check"},
+    ("weak_clutch", "K81"): {"load_reversal"},
+    ("slow_fill", "K27"): {"overlap_upshift", "plateau_check"},
+    ("leaking_actuator", "K38"): {"pressure_check", "plateau_check"},
+    ("speed_sensor_dropout", "intermediate"): {"speed_sensors"},
 }
 
 
@@ -127,9 +131,9 @@ def test_the_good_unit_passes_every_procedure(server: Server) -> None:
     assert len(ratios) == 10  # gears 1-9 and R, each measured
 
 
-@pytest.mark.parametrize(("defect", "catcher"), list(MATRIX.items()), ids=lambda v: str(v))
-def test_each_defect_is_caught_by_its_procedure_only(
-    server: Server, defect: tuple[str, str], catcher: str
+@pytest.mark.parametrize(("defect", "catchers"), list(MATRIX.items()), ids=lambda v: str(v))
+def test_each_defect_is_caught_by_its_procedures_and_no_other(
+    server: Server, defect: tuple[str, str], catchers: set[str]
 ) -> None:
     kind, element = defect
     rep = server.request({"cmd": "inject_fault", "fault": kind, "element": element})
@@ -138,7 +142,7 @@ def test_each_defect_is_caught_by_its_procedure_only(
         rc, res, out = server.automation(kind)
     finally:
         assert server.request({"cmd": "inject_fault", "fault": "none"})["ok"]
-    assert failing(res) == {catcher}, out
+    assert failing(res) == catchers, out
     assert rc == 1
 
 

@@ -142,6 +142,8 @@ def test_a_differently_laid_out_dbc_needs_only_configuration(tmp_path: Path) -> 
         "enabled = false",
         "[modbus]",
         "port = 0",
+        "[socketcand]",
+        "port = 0",
         "[opcua]",
         "enabled = false",
     ]

@@ -155,6 +155,7 @@ def test_udsoncan_client_over_isotp(tmp_path) -> None:
             "control.endpoint": (control, "test"),
             "telemetry.enabled": (False, "test"),
             "modbus.port": (0, "test"),
+            "socketcand.port": (0, "test"),
             "opcua.enabled": (False, "test"),
         },
     )
