@@ -59,7 +59,12 @@ class Bench:
 
 @contextlib.contextmanager
 def bench(
-    tmp_path: Path, *, tag_map: str | None = None, opcua: bool = False, plc: str = ""
+    tmp_path: Path,
+    *,
+    tag_map: str | None = None,
+    opcua: bool = False,
+    plc: str = "",
+    settle: bool = True,
 ) -> Iterator[Bench]:
     """Start the server with Modbus (and OPC UA) on free loopback ports; stop it after."""
     modbus_port, opcua_port = free_port(), free_port()
@@ -95,6 +100,9 @@ def bench(
         if line.split() and line.split()[1:2] == [want]:
             break
     b = Bench(proc, modbus_port, opcua_port, control)
+    if settle:  # the output speed controller's start transient (~1-2 rad/s for a few 100 ms)
+        with ModbusTcpClient("127.0.0.1", port=modbus_port) as c:
+            wait_for(lambda: abs(actual(c)["w_out"] - 100.0) < 0.2, 10.0)
     try:
         yield b
     finally:
@@ -382,7 +390,7 @@ ELEMENTS = ("B08", "B05", "B06", "K81", "K38", "K27")
 
 def test_heartbeat_always_watched_faults_a_bench_without_automation(tmp_path: Path) -> None:
     with (
-        bench(tmp_path, plc='heartbeat_arm = "always"') as b,
+        bench(tmp_path, plc='heartbeat_arm = "always"', settle=False) as b,
         ModbusTcpClient("127.0.0.1", port=b.modbus_port) as c,
     ):
         assert wait_for(lambda: actual(c)["mode"] == MODE_FAULT, 5.0)
