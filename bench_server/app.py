@@ -74,6 +74,8 @@ class BenchServer:
     bridge: SocketcandServer | None = None
     image: ProcessImage | None = None
     fieldbus: list[Any] = field(default_factory=list)
+    recorder: Any = None
+    _recorded: int = 0
     inputs: PlantInputs = field(init=False)
     plc: Plc = field(init=False)
     plc_in: PlcInputs = field(init=False)
@@ -453,6 +455,11 @@ class BenchServer:
             self.last = out
         if self.image is not None:
             self.image.invalidate()  # encoded on the next fieldbus read, if any
+        rec = self.recorder
+        if rec is not None and self.last is not None:  # every n-th executed cycle
+            if self._recorded % self.cfg.record.decimation == 0:
+                rec.sample(self.last.t_s, record_values(self.cfg.record.signals, self.last))
+            self._recorded += 1
         if iso is not None:
             iso.process()
         self.t_s = t + self.params.cycle_s
@@ -518,6 +525,39 @@ async def _cancel_all(tasks: list[asyncio.Task[None]], grace_s: float) -> None:
     for t in tasks:
         if t.done() and not t.cancelled() and t.exception() is not None:
             print(f"bench-server: task {t.get_name()} failed: {t.exception()}", file=sys.stderr)
+
+
+#: unit of a signal, from the end of its name
+_UNITS = (("_rad_s", "rad/s"), ("_nm", "N*m"), ("_bar", "bar"), ("_w", "W"))
+
+
+def record_channels(signals: tuple[str, ...], params: BenchParams) -> list[tuple[str, str]]:
+    """MF4 channel names and units: one per scalar signal, one per element/shaft otherwise."""
+    tr = params.train
+    out = []
+    for sig in signals:
+        unit = next((u for suffix, u in _UNITS if sig.endswith(suffix)), "")
+        if sig == "shaft_speeds_rad_s":
+            out += [(f"{sig}.{n}", unit) for n in tr.shaft_names]
+        elif sig in ("pressures_bar", "slip_rad_s", "element_torque_nm", "actuator_states"):
+            out += [(f"{sig}.{n}", unit) for n in tr.element_names]
+        else:
+            out.append((sig, unit))
+    return out
+
+
+def record_values(signals: tuple[str, ...], out: PlantOutputs) -> list[float]:
+    """One row of :func:`record_channels` values (actuator states S1..S4 as 1..4)."""
+    row: list[float] = []
+    for sig in signals:
+        v = getattr(out, sig)
+        if sig == "actuator_states":
+            row += [float(s[1:]) for s in v]
+        elif isinstance(v, tuple):
+            row += v
+        else:
+            row.append(v)
+    return row
 
 
 #: control ``set_param`` names kept from before the PLC, now PLC commands
@@ -802,6 +842,24 @@ async def _serve(
                 "detail": f"opc.tcp://{host}:{opcua.port} ns {oc.namespace_uri!r} "
                 f"(ns={opcua.ns}), node ids s=<tag>",
             }
+        if cfg.record.dir is not None:
+            from bench_server.io.recorder import Recorder  # asammdf: only when recording
+
+            try:
+                recorder = Recorder(
+                    cfg.record.dir, record_channels(cfg.record.signals, params), cfg.record.can
+                )
+            except OSError as err:
+                raise ConfigError("configuration", "record.dir", str(err)) from err
+            closers.append(recorder.close)
+            server.recorder = recorder
+            if can_ep is not None and cfg.record.can:
+                can_ep.tap = recorder.frame
+            options["record"] = {
+                "effective": True,
+                "detail": f"{cfg.record.dir}: plant.mf4 (every {cfg.record.decimation}. cycle), "
+                + ("can.blf, can.asc" if can_ep is not None and cfg.record.can else "no CAN"),
+            }
         report(options)
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, runner.stop)
@@ -827,6 +885,10 @@ async def _serve(
     summ["telemetry_sent"] = publisher.sent if publisher else 0
     summ["timing_log"] = timing_log
     summ["log_buffers_added"] = log.extra_buffers
+    if server.recorder is not None:
+        summ["record"] = server.recorder.status()
+        if server.recorder.error is not None:
+            error = error or f"recording: {server.recorder.error}"
     if log.error is not None:
         error = error or f"timing log: {log.error}"
     return RunResult(1 if error else 0, summ, options, error)

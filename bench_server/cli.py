@@ -54,6 +54,7 @@ RUN_OPTIONS: tuple[tuple[str, str, str], ...] = (
     ("--no-modbus", "no_modbus", "modbus.enabled"),
     ("--opcua-endpoint", "opcua_endpoint", "opcua.endpoint"),
     ("--no-opcua", "no_opcua", "opcua.enabled"),
+    ("--record", "record", "record.dir"),
 )
 
 #: friction set-up options: (flag, dotted config field, help)
@@ -263,6 +264,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, overrides)
     params = load_bench_params(cfg, args.config)
     log = cfg.runtime.timing_log
+    if cfg.record.dir is not None:
+        try:
+            Path(cfg.record.dir).mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigError("option --record", "record.dir", str(err)) from err
+        if args.timing_log is None:  # the whole run in one folder
+            log = str(Path(cfg.record.dir) / "timing.bstl")
     duration = cfg.runtime.duration_s
 
     def report(options: dict[str, Any]) -> None:
@@ -396,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-modbus", action="store_const", const=False, help="no Modbus server")
     run.add_argument("--opcua-endpoint", metavar="URL", help="OPC UA endpoint URL")
     run.add_argument("--no-opcua", action="store_const", const=False, help="no OPC UA server")
+    run.add_argument("--record", metavar="DIR", help="record plant.mf4, can.blf, can.asc, timing")
     run.set_defaults(func=_cmd_run)
 
     tr = sub.add_parser("timing-report", help="statistics and figures of a timing log")

@@ -20,6 +20,7 @@ from bench_server.config.server import (
     ModbusConfig,
     OpcUaConfig,
     PlcConfig,
+    RecordConfig,
     RuntimeConfig,
     SocketcandConfig,
     StartConfig,
@@ -209,6 +210,7 @@ class BenchConfig(_Model):
     modbus: ModbusConfig = Field(ModbusConfig(), description="Modbus/TCP server of the PLC")
     opcua: OpcUaConfig = Field(OpcUaConfig(), description="OPC UA server of the PLC")
     uut: UutConfig = Field(UutConfig(), description="unit under test: defects")
+    record: RecordConfig = Field(RecordConfig(), description="recording of a run")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

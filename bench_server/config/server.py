@@ -279,3 +279,16 @@ class UutConfig(_Model):
     defects: Annotated[tuple[DefectConfig, ...], Strict(False)] = Field(
         (), description="defects present from the start (inject_fault adds more live)"
     )
+
+
+class RecordConfig(_Model):
+    """Recording of a run (``--record DIR``): plant signals to MF4, CAN traffic to BLF/ASC."""
+
+    dir: str | None = Field(None, description="output folder; null = no recording")
+    decimation: int = Field(1, ge=1, le=10_000, description="record every n-th cycle")
+    signals: Annotated[tuple[Signal, ...], Strict(False)] = Field(
+        ("w_in_rad_s", "w_out_rad_s", "t_in_nm", "t_out_nm", "pressures_bar", "actuator_states",
+         "slip_rad_s", "loss_power_w"),
+        description="plant signals; per-element ones become one channel per element",
+    )  # fmt: skip
+    can: bool = Field(True, description="also record the CAN traffic (BLF and ASC)")

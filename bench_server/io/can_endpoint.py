@@ -15,11 +15,15 @@ the frames of its receive id and calls :meth:`IsoTpChannel.process`.
 from __future__ import annotations
 
 import collections
+import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import isotp
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
 
 
 @dataclass
@@ -45,6 +49,8 @@ class _Listener(can.Listener):
             ep.counters.rx_overflow += 1
         ep.queue.append(msg)
         ep.counters.rx += 1
+        if ep.tap is not None:
+            ep.tap(msg)
 
     def on_error(self, exc: Exception) -> None:
         self.endpoint.failure = f"CAN receive failed: {type(exc).__name__}: {exc}"
@@ -65,6 +71,8 @@ class CanEndpoint:
         self.queue: collections.deque[can.Message] = collections.deque(maxlen=rx_queue)
         self.counters = CanCounters()
         self.failure: str | None = None
+        #: called with every frame received and every frame sent (the recorder); thread-safe
+        self.tap: Callable[[can.Message], None] | None = None
         self._notifier: can.Notifier | None = None
         self._closed = False
 
@@ -89,6 +97,9 @@ class CanEndpoint:
                 self.counters.errors.append(str(err))
             return False
         self.counters.tx += 1
+        if self.tap is not None:
+            msg.timestamp = time.time()
+            self.tap(msg)
         return True
 
     def close(self) -> None:
