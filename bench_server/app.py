@@ -162,7 +162,6 @@ class BenchServer:
         )
         self.plant.reset(st.gear, st.output_speed_rad_s, st.hold_pressure_bar)
         self._good = self.params
-        self._in_shaft, self._out_shaft = tr.i_in, tr.i_out
         self.set_defects(check_defects(self.cfg, self.params))
         if self.image is not None:
             self._image_inputs = [n for n in self.image.tags if n in INPUT_NAMES]
@@ -250,9 +249,9 @@ class BenchServer:
         d = self._dropout
         speeds = list(out.shaft_speeds_rad_s)
         if "input" in d:
-            speeds[self._in_shaft] = 0.0
+            speeds[self.params.train.i_in] = 0.0
         if "output" in d:
-            speeds[self._out_shaft] = 0.0
+            speeds[self.params.train.i_out] = 0.0
         if "intermediate" in d:
             speeds[self._w_int] = 0.0
         return replace(

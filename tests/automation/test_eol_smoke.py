@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,8 +19,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pytest
-import zmq
 
+from bench_server.benchmarks.common import control, free_port
 from bench_server.runtime.timing_log import read_log
 
 if TYPE_CHECKING:
@@ -43,12 +42,6 @@ MATRIX = {
     ("leaking_actuator", "K38"): {"pressure_check", "plateau_check"},
     ("speed_sensor_dropout", "intermediate"): {"speed_sensors"},
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Server:
@@ -83,16 +76,7 @@ class Server:
         pytest.fail("server did not start")
 
     def request(self, cmd: dict[str, Any]) -> dict[str, Any]:
-        req = zmq.Context.instance().socket(zmq.REQ)
-        req.setsockopt(zmq.LINGER, 0)
-        req.setsockopt(zmq.RCVTIMEO, 10_000)
-        req.connect(self.control)
-        try:
-            req.send_json(cmd)
-            rep: dict[str, Any] = req.recv_json()  # type: ignore[assignment]
-        finally:
-            req.close(0)
-        return rep
+        return control(self.control, cmd)
 
     def automation(self, name: str) -> tuple[int, dict[str, Any], str]:
         out, junit = self.tmp / f"{name}.json", self.tmp / f"{name}.xml"

@@ -17,11 +17,11 @@ import time
 from typing import TYPE_CHECKING, Any
 
 import pytest
-import zmq
 from asyncua import Client, ua
 from pymodbus.client import ModbusTcpClient
 from pymodbus.pdu import ExceptionResponse
 
+from bench_server.benchmarks.common import control, free_port
 from bench_server.config.plc import DEFAULT_TAG_MAP
 
 if TYPE_CHECKING:
@@ -32,12 +32,6 @@ UNIT = 1
 MODE_RUNNING, MODE_FAULT, MODE_ESTOP, MODE_READY = 3, 4, 5, 2
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Bench:
     """A running ``bench-server run`` and the addresses of its endpoints."""
 
@@ -45,16 +39,7 @@ class Bench:
         self.proc, self.modbus_port, self.opcua_port, self.control = proc, modbus, opcua, control
 
     def request(self, cmd: dict[str, Any]) -> dict[str, Any]:
-        req = zmq.Context.instance().socket(zmq.REQ)
-        req.setsockopt(zmq.LINGER, 0)
-        req.setsockopt(zmq.RCVTIMEO, 10_000)
-        req.connect(self.control)
-        try:
-            req.send_json(cmd)
-            rep: dict[str, Any] = req.recv_json()  # type: ignore[assignment]
-        finally:
-            req.close(0)
-        return rep
+        return control(self.control, cmd)
 
 
 @contextlib.contextmanager

@@ -5,7 +5,6 @@ from __future__ import annotations
 import itertools
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,16 +14,11 @@ import can
 import pytest
 from asammdf import MDF
 
+from bench_server.benchmarks.common import free_port
 from bench_server.runtime.timing_log import read_log
 
 if TYPE_CHECKING:
     from pathlib import Path
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start(out: Path, *extra: str) -> tuple[subprocess.Popen[str], int]:
