@@ -90,6 +90,7 @@ class BenchServer:
     t_start_ns: int = 0
     t_s: float = 0.0
     unknown_frames: int = 0
+    uds_replies: deque[bytes] = field(default_factory=lambda: deque(maxlen=64))
     _inbox: deque[tuple[Request, asyncio.Future[dict[str, Any]]]] = field(default_factory=deque)
     _timing: list[tuple[int, int, int, int, int, int]] = field(default_factory=list)
 
@@ -384,6 +385,26 @@ class BenchServer:
         The cyclic CAN frames go out first, with the values the previous cycle computed: their
         period jitter is then the wake-up jitter alone, not that of the cycle's work.
         """
+        self.control()
+        if not self.paused:
+            self.plant_done(self.plant.step(self.inputs), k)
+        self.finish(k)
+
+    def plant_done(self, out: PlantOutputs, k: int) -> None:
+        """Take the plant's outputs of cycle ``k``.
+
+        :raises PlantDivergedError: if the state is not finite.
+        """
+        if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
+            raise PlantDivergedError(f"plant state not finite in cycle {k}")
+        self.last = out
+
+    def control(self) -> None:
+        """First half of a cycle: everything up to the plant's inputs (``self.inputs``).
+
+        A sweep steps many servers' plants at once between :meth:`control` and
+        :meth:`finish`; :meth:`cycle` is the two halves around one plant step.
+        """
         if self.matrix is not None and self.can is not None:
             status: dict[str, float] = {}
 
@@ -428,6 +449,8 @@ class BenchServer:
         for resp in self.uds.poll(t, tcu_view):
             if iso is not None:
                 iso.send(resp)
+            else:  # an in-process tester (a sweep) reads them here
+                self.uds_replies.append(resp)
         command = None
         if self.matrix is not None:
             values = self.matrix.command(t)
@@ -447,11 +470,9 @@ class BenchServer:
             po.input_torque_set_nm,
             po.output_speed_set_rad_s,
         )
-        if not self.paused:
-            out = self.plant.step(self.inputs)
-            if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
-                raise PlantDivergedError(f"plant state not finite in cycle {k}")
-            self.last = out
+
+    def finish(self, k: int) -> None:
+        """Second half of a cycle, after the plant step: outboxes, recording, telemetry."""
         if self.image is not None:
             self.image.invalidate()  # encoded on the next fieldbus read, if any
         rec = self.recorder
@@ -459,9 +480,9 @@ class BenchServer:
             if self._recorded % self.cfg.record.decimation == 0:
                 rec.sample(self.last.t_s, record_values(self.cfg.record.signals, self.last))
             self._recorded += 1
-        if iso is not None:
-            iso.process()
-        self.t_s = t + self.params.cycle_s
+        if self.isotp is not None:
+            self.isotp.process()
+        self.t_s += self.params.cycle_s
         if self.publisher is not None:
             self._publish(k)
 

@@ -81,6 +81,11 @@ class Tcu:
     serial: str = ""
     _ratio_bad_since: float | None = None
     _pressure_bad_since: dict[str, float] = field(default_factory=dict)
+    # the last pressure command and what follows from it alone (commands change rarely)
+    _cmd_key: tuple[float, ...] | None = None
+    _valves: tuple[float, ...] = ()
+    _commanded_gear: str | None = None
+    _engaged: tuple[tuple[int, str, float], ...] = ()
 
     def __post_init__(self) -> None:
         """Take the identification from the parameters (UDS 0x2E may rewrite it)."""
@@ -105,6 +110,8 @@ class Tcu:
             if self.command is not None and not self.timed_out
             else (0.0,) * len(self.p.elements)
         )
+        if not self.overrides:
+            return base
         return tuple(self.overrides.get(n, v) for n, v in zip(self.p.elements, base, strict=True))
 
     def step(
@@ -120,11 +127,29 @@ class Tcu:
             self.timed_out = t_s - self.last_valid_s > self.p.command_timeout_s
             self.dtcs.report(Dtc.COMMAND_TIMEOUT, self.timed_out)
         cmd = self.commanded_bar()
+        if cmd != self._cmd_key:
+            self._cmd_key = cmd
+            self._valves = tuple(self.current_ma(v) for v in cmd)
+            p = self.p
+            applied = {
+                n for n, v in zip(p.elements, cmd, strict=True) if v >= p.engage_pressure_bar
+            }
+            self._commanded_gear = next(
+                (g for g, els in p.gears.items() if set(els) == applied), None
+            )
+            self._engaged = tuple(
+                (k, n, v)
+                for k, (n, v) in enumerate(zip(p.elements, cmd, strict=True))
+                if n in applied
+            )
+            for n in p.elements:  # only commanded elements can be out of range
+                if n not in applied:
+                    self._pressure_bad_since.pop(n, None)
         if plant is not None:
             self.last_plant = plant
             self._diagnose(t_s, cmd, plant)
         pump = self.command.pump_enable if self.command is not None and not self.timed_out else True
-        return tuple(self.current_ma(v) for v in cmd), pump
+        return self._valves, pump
 
     def status(self, intermediate_shaft: int, session: int) -> dict[str, float]:
         """Values of the status frames (names of the ``[can.matrix] tx`` mapping)."""
@@ -156,8 +181,7 @@ class Tcu:
 
     def _diagnose(self, t_s: float, cmd: tuple[float, ...], out: PlantOutputs) -> None:
         p = self.p
-        applied = {n for n, v in zip(p.elements, cmd, strict=True) if v >= p.engage_pressure_bar}
-        gear = next((g for g, els in p.gears.items() if set(els) == applied), None)
+        gear = self._commanded_gear  # the gear whose elements are exactly the applied ones
         ratio = out.w_in_rad_s / out.w_out_rad_s if abs(out.w_out_rad_s) > 1.0 else None
         self.gear = GEAR_UNKNOWN
         if gear is not None and ratio is not None:
@@ -172,10 +196,12 @@ class Tcu:
             )
             self.dtcs.report(Dtc.RATIO_IMPLAUSIBLE, bad)
         any_bad = False
-        for name, c, meas in zip(p.elements, cmd, out.pressures_bar, strict=True):
-            if c >= p.engage_pressure_bar and abs(meas - c) > p.pressure_tolerance_bar:
-                since = self._pressure_bad_since.setdefault(name, t_s)
+        meas = out.pressures_bar
+        tol, bad_since = p.pressure_tolerance_bar, self._pressure_bad_since
+        for k, name, c in self._engaged:  # the elements commanded at or above engage
+            if abs(meas[k] - c) > tol:
+                since = bad_since.setdefault(name, t_s)
                 any_bad |= t_s - since >= p.fault_time_s
             else:
-                self._pressure_bad_since.pop(name, None)
+                bad_since.pop(name, None)
         self.dtcs.report(Dtc.PRESSURE_OUT_OF_RANGE, any_bad)

@@ -459,27 +459,35 @@ class BatchBench:
         return self.params.train.element_names
 
     def reset(
-        self, gear: str | None = None, w_out_rad_s: float = 0.0, pressure_bar: float = 10.0
+        self,
+        gear: str | None = None,
+        w_out_rad_s: float = 0.0,
+        pressure_bar: float = 10.0,
+        bench: int | None = None,
     ) -> None:
-        """Put every bench at rest, or rolling in ``gear`` (as ``ReferenceBench.reset``)."""
+        """Put every bench (or only ``bench``) at rest, or rolling in ``gear``.
+
+        As ``ReferenceBench.reset``.
+        """
         p = self.params
-        self.q[:] = initial_speeds(p, gear, w_out_rad_s)
-        self.qdot[:] = 0.0
+        r = slice(None) if bench is None else slice(bench, bench + 1)
+        self.q[r] = initial_speeds(p, gear, w_out_rad_s)
+        self.qdot[r] = 0.0
         engaged = p.train.gears[gear].elements if gear is not None else ()
         for k, e in enumerate(p.elements):
             on = e.name in engaged
-            self.ast[:, k] = 2 if on else 0
-            self.asv[:, k] = 1.0 if on else 0.0
+            self.ast[r, k] = 2 if on else 0
+            self.asv[r, k] = 1.0 if on else 0.0
             p0 = pressure_bar if on else e.actuator.p_base_bar
-            self.pre[:, k] = (p0, 0.0)
-            self.post[:, k] = (p0, 0.0)
-            self.pres[:, k] = p0
-        self.mode[:] = 0
-        self.z[:] = 0.0
-        self.f[:] = 0.0
-        self.dyn[:] = 0.0
-        self.loss[:] = 0.0
-        self.t[:] = 0.0
+            self.pre[r, k] = (p0, 0.0)
+            self.post[r, k] = (p0, 0.0)
+            self.pres[r, k] = p0
+        self.mode[r] = 0
+        self.z[r] = 0.0
+        self.f[r] = 0.0
+        self.dyn[r] = 0.0
+        self.loss[r] = 0.0
+        self.t[r] = 0.0
         _slips(self.q, self.mx.g, self.y)
 
     def run(
@@ -521,36 +529,10 @@ class BatchBench:
         )  # fmt: skip
         return rec if record else None
 
-    def outputs(self, b: int = 0) -> PlantOutputs:
-        """Return the outputs of bench ``b`` in its present state."""
-        p = self.params
-        q = self.q[b]
-        j_in, j_out = p.input_dyno.inertia_kg_m2, p.output_dyno.inertia_kg_m2
-        return PlantOutputs(
-            t_s=float(self.t[b]),
-            shaft_speeds_rad_s=tuple(float(v) for v in p.train.G @ q),
-            w_in_rad_s=float(q[0]),
-            w_out_rad_s=float(q[1]),
-            t_in_nm=float(self.dyn[b, D_TINM] - j_in * self.qdot[b, 0]),
-            t_out_nm=float(-(self.dyn[b, D_TOUTM] - j_out * self.qdot[b, 1])),
-            pressures_bar=tuple(float(v) for v in self.pres[b]),
-            actuator_states=tuple(STATES[int(s)] for s in self.ast[b]),
-            slip_rad_s=tuple(float(v) for v in self.y[b]),
-            element_torque_nm=tuple(float(v) for v in self.f[b]),
-            loss_power_w=float(self.loss[b]),
-            kinetic_energy_j=0.5 * float(q @ self.mx.m @ q),
-        )
-
-
-class FastBench(BatchBench):
-    """One bench on the compiled kernel, with the :class:`ReferenceBench` interface."""
-
-    def __init__(self, params: BenchParams) -> None:
-        """Allocate one bench at rest."""
-        super().__init__(params, 1)
-
     def set_params(self, params: BenchParams) -> None:
-        """Change the element parameters while running (a UUT defect); the state is kept.
+        """Change the element parameters of every bench while running (a UUT defect).
+
+        The state is kept.
 
         Only what :class:`Packed` holds per element changes: actuator, valve, friction
         coefficients.  The gear train and the dynos must be the same.
@@ -569,6 +551,84 @@ class FastBench(BatchBench):
                 )
             np.copyto(old, arr)
         self.params = params
+
+    def step_all(self, inputs: list[PlantInputs]) -> list[PlantOutputs]:
+        """Advance every bench one cycle with its own inputs; return all their outputs.
+
+        The lockstep path of a sweep: one kernel call for ``n`` benches per cycle.
+        """
+        if len(inputs) != self.n:
+            raise ValueError(f"{len(inputs)} inputs for {self.n} benches")
+        n, ne = self.n, self.ne
+        cmd = np.array([i.valve_command_ma for i in inputs], dtype=F64)
+        if cmd.shape != (n, ne):
+            raise ValueError(f"valve commands must be {ne} per bench, got shape {cmd.shape}")
+        self.run(
+            cmd.reshape(n, 1, ne),
+            np.array([[i.pump_on] for i in inputs], dtype=np.bool_),
+            np.array([[i.drives_enabled] for i in inputs], dtype=np.bool_),
+            np.array([[i.input_torque_set_nm] for i in inputs], dtype=F64),
+            np.array([[i.output_speed_set_rad_s] for i in inputs], dtype=F64),
+            record=False,
+        )
+        return self.outputs_all()
+
+    def outputs_all(self) -> list[PlantOutputs]:
+        """Return the outputs of every bench (as :meth:`outputs`, vectorised)."""
+        return self._outputs(slice(None))
+
+    def outputs(self, b: int = 0) -> PlantOutputs:
+        """Return the outputs of bench ``b`` in its present state."""
+        return self._outputs(slice(b, b + 1))[0]
+
+    def _outputs(self, rows: slice) -> list[PlantOutputs]:
+        # element-wise sums in a fixed order: a bench's figures do not depend on how many
+        # benches are evaluated with it (a matrix product's rounding can)
+        p = self.params
+        q, qd = self.q[rows], self.qdot[rows]
+        j_in, j_out = p.input_dyno.inertia_kg_m2, p.output_dyno.inertia_kg_m2
+        g, m = np.asarray(p.train.G, dtype=F64), self.mx.m
+        dof = q.shape[1]
+        shafts = q[:, :1] * g[:, 0]
+        mq = q[:, :1] * m[:, 0]
+        for j in range(1, dof):
+            shafts = shafts + q[:, j : j + 1] * g[:, j]
+            mq = mq + q[:, j : j + 1] * m[:, j]
+        kin = q[:, 0] * mq[:, 0]
+        for j in range(1, dof):
+            kin = kin + q[:, j] * mq[:, j]
+        t_in = (self.dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
+        t_out = (-(self.dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
+        sh, ke = shafts.tolist(), (0.5 * kin).tolist()
+        ql, t, loss = q.tolist(), self.t[rows].tolist(), self.loss[rows].tolist()
+        pres, y = self.pres[rows].tolist(), self.y[rows].tolist()
+        f, ast = self.f[rows].tolist(), self.ast[rows].tolist()
+        state = STATES.__getitem__
+        return [
+            PlantOutputs(  # positional: cheapest (field order of PlantOutputs)
+                t[b],
+                tuple(sh[b]),
+                ql[b][0],
+                ql[b][1],
+                t_in[b],
+                t_out[b],
+                tuple(pres[b]),
+                tuple(map(state, ast[b])),
+                tuple(y[b]),
+                tuple(f[b]),
+                loss[b],
+                ke[b],
+            )
+            for b in range(len(t))
+        ]
+
+
+class FastBench(BatchBench):
+    """One bench on the compiled kernel, with the :class:`ReferenceBench` interface."""
+
+    def __init__(self, params: BenchParams) -> None:
+        """Allocate one bench at rest."""
+        super().__init__(params, 1)
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         """Advance one cycle; return the outputs at its end."""

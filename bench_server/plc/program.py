@@ -277,10 +277,14 @@ class Plc:
         running = self.mode == Mode.RUNNING and cmd.drives_enable
         if running:
             self.drives_on = True
-            self.speed_sp = _ramp(
-                self.speed_sp, cmd.output_speed_set_rad_s, p.speed_ramp_rad_s2 * dt
-            )
-            self.torque_sp = _ramp(self.torque_sp, cmd.input_torque_set_nm, p.torque_ramp_nm_s * dt)
+            if self.speed_sp != cmd.output_speed_set_rad_s:  # (at the set point most scans)
+                self.speed_sp = _ramp(
+                    self.speed_sp, cmd.output_speed_set_rad_s, p.speed_ramp_rad_s2 * dt
+                )
+            if self.torque_sp != cmd.input_torque_set_nm:
+                self.torque_sp = _ramp(
+                    self.torque_sp, cmd.input_torque_set_nm, p.torque_ramp_nm_s * dt
+                )
         else:  # controlled (safe) stop
             self.torque_sp = 0.0
             self.speed_sp = _ramp(self.speed_sp, 0.0, p.stop_ramp_rad_s2 * dt)
