@@ -30,6 +30,7 @@ experiments: $(VENV)/.runtime
 	$(BIN)/bench-server experiment actuator --config configs/default.toml --out $(OUT)
 	$(BIN)/bench-server experiment ratios --config configs/default.toml --out $(OUT)
 	$(BIN)/bench-server experiment overlap-shift --config configs/default.toml --out $(OUT)
+	$(BIN)/bench-server sweep --config configs/default.toml --param tau=150:400:10 --out $(OUT)/sweep
 
 lint: $(VENV)/.dev
 	$(BIN)/ruff check bench_server automation tests tools

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -247,6 +248,34 @@ def _cmd_bench_plant(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_sweep(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import sweep_bench
+
+    if args.variants < 1:
+        raise ConfigError("command line", "--variants", f"must be >= 1, got {args.variants}")
+    try:
+        workers = tuple(int(w) for w in args.workers.split(","))
+    except ValueError:
+        workers = ()
+    if not workers or min(workers) < 1:
+        raise ConfigError(
+            "command line", "--workers", f"worker counts like 1,2, got {args.workers!r}"
+        )
+    cfg = load_config(args.config)
+    from bench_server.config.plant import load_bench_params
+
+    params = load_bench_params(cfg, args.config)
+    from bench_server.sweep.run import SweepError
+
+    try:
+        res = sweep_bench.run(cfg, params, args.variants, workers, args.dask)
+    except SweepError as err:
+        print(f"bench-server: bench sweep: {err}", file=sys.stderr)
+        return 1
+    _emit(res, args.json)
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from bench_server.app import run_server
     from bench_server.config.plant import load_bench_params
@@ -362,6 +391,113 @@ def _cmd_bench_components(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trace_picks(n: int, k: int) -> frozenset[int]:
+    if n == 0 or k <= 0:
+        return frozenset()
+    if k >= n:
+        return frozenset(range(n))
+    step = (n - 1) / max(1, k - 1)
+    return frozenset(round(i * step) for i in range(k))
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    """``bench-server sweep``: the test procedure per variant, faster than real time."""
+    import time
+
+    from bench_server.config.plant import load_bench_params
+    from bench_server.plant.kernel import BatchBench
+    from bench_server.plant.ports import PlantInputs
+    from bench_server.sweep import overlap, report
+    from bench_server.sweep.batch import Shift
+    from bench_server.sweep.grid import GridError, parse_grid
+    from bench_server.sweep.run import Plan, SweepError, run_sweep
+
+    t0 = time.perf_counter()
+    cfg = load_config(args.config)
+    params = load_bench_params(cfg, args.config)
+    limits = {k: (lo, hi) for k, (_d, lo, hi) in overlap.PARAMS.items()}
+    try:
+        varied, variants = parse_grid(args.param, limits, overlap.ALIASES)
+    except GridError as err:
+        raise ConfigError("command line", "--param", str(err).removeprefix("--param ")) from err
+    for name in overlap.INTEGER & set(varied):
+        bad = [v[name] for v in variants if v[name] != int(v[name])]
+        if bad:
+            raise ConfigError(
+                "command line",
+                "--param",
+                f"{name} must be whole numbers (UDS record), got {bad[0]:g}",
+            )
+    frm, _, to = args.shift.partition("-")
+    gears = params.train.gears
+    if frm not in gears or to not in gears:
+        raise ConfigError(
+            "command line", "--shift", f"unknown gear in {args.shift!r}; gears: {', '.join(gears)}"
+        )
+    off = set(gears[frm].elements) - set(gears[to].elements)
+    on = set(gears[to].elements) - set(gears[frm].elements)
+    if len(off) != 1 or len(on) != 1:
+        raise ConfigError("command line", "--shift", f"{args.shift} is not a single-swap shift")
+    if args.workers < 1:
+        raise ConfigError("command line", "--workers", f"must be >= 1, got {args.workers}")
+    if args.chunk is not None and args.chunk < 1:
+        raise ConfigError("command line", "--chunk", f"must be >= 1, got {args.chunk}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError("command line", "--out", f"cannot create {out}: {err}") from err
+    # load the compiled kernel once here: forked workers inherit it
+    warm = BatchBench(params, 1)
+    warm.step_all([PlantInputs((0.0,) * len(params.elements))])
+    show = sys.stderr.isatty() if args.progress is None else args.progress
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(variants), unit="variant", disable=not show, file=sys.stderr)
+    try:
+        rows, info = run_sweep(
+            cfg, params, Shift(frm, to), variants,
+            Plan(workers=args.workers, dask=args.dask, chunk=args.chunk),
+            traces=_trace_picks(len(variants), args.traces), progress=bar.update,
+        )  # fmt: skip
+    except SweepError as err:
+        bar.close()
+        print(f"bench-server: sweep: {err}", file=sys.stderr)
+        return 1
+    bar.close()
+    files = [report.write_csv(rows, out / "results.csv")]
+    if not args.no_figures and rows:
+        files += report.figures(rows, varied, out)
+    passed = [r for r in rows if r["verdict"] == "pass"]
+    summary: dict[str, Any] = {
+        "procedure": args.procedure,
+        "shift": f"{frm}->{to}",
+        "off_going_c1": off.pop(),
+        "on_coming_c2": on.pop(),
+        "varied": list(varied),
+        "passed": len(passed),
+        "failed": len(rows) - len(passed),
+        "errors": sum(1 for r in rows if r["error"]),
+        **info,
+        "command_s": time.perf_counter() - t0,
+        "files": [str(f) for f in files] + [str(out / "summary.json")],
+    }
+    if len(varied) == 1 and passed:
+        xs = [float(r[varied[0]]) for r in passed]
+        summary[f"pass_{varied[0]}"] = [min(xs), max(xs)]
+    report.write_summary(_finite(summary), out / "summary.json")
+    if args.json:
+        _emit(summary, True)
+    else:
+        print(
+            f"{len(rows)} variants, {len(passed)} pass, {len(rows) - len(passed)} fail; "
+            f"{info['wall_s']:.1f} s on {info['workers']} worker(s) ({info['backend']}): "
+            f"{info['variants_per_s']:.1f} variants/s, {info['real_time_factor']:.0f}x real time"
+        )
+        print(f"results: {out / 'results.csv'}")
+    return 0
+
+
 def _common(p: argparse.ArgumentParser, config: bool = True, out: bool = True) -> None:
     if config:
         p.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
@@ -446,6 +582,43 @@ def build_parser() -> argparse.ArgumentParser:
     ov.add_argument("--torque", type=float, default=30.0, help="input torque (N*m)")
     ov.set_defaults(func=_cmd_overlap)
 
+    sw = sub.add_parser(
+        "sweep", help="a test procedure over a parameter grid, in process, faster than real time"
+    )
+    sw.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
+    sw.add_argument(
+        "--procedure", choices=["overlap-shift"], default="overlap-shift",
+        help="test procedure (the automation's overlap_upshift, in process)",
+    )  # fmt: skip
+    sw.add_argument(
+        "--param", action="append", default=[], metavar="NAME=SPEC",
+        help="parameter and values: start:stop:step, a,b,c or one value; repeat for a grid. "
+        "Names: tau (ms), input_torque (N*m), speed (rad/s), hold_bar, settle_s, duration_s, "
+        "sync_time_min_ms, sync_time_max_ms, max_torque_dip_nm, max_torque_peak_nm",
+    )  # fmt: skip
+    sw.add_argument("--shift", default="3-4", metavar="FROM-TO", help="single-swap shift (3-4)")
+    sw.add_argument("--out", metavar="DIR", required=True, help="results.csv, figures, summary")
+    sw.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    sw.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1,
+        help="worker processes (default: one per CPU)",
+    )  # fmt: skip
+    sw.add_argument(
+        "--dask", metavar="local|tcp://HOST:PORT",
+        help="run on Dask: 'local' starts a LocalCluster of --workers processes, "
+        "an address uses a running scheduler",
+    )  # fmt: skip
+    sw.add_argument("--chunk", type=int, metavar="N", help="variants per lockstep batch")
+    sw.add_argument(
+        "--traces", type=int, default=6, metavar="N", help="variants traced for traces.png"
+    )
+    sw.add_argument("--no-figures", action="store_true", help="CSV and summary only")
+    sw.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=None,
+        help="progress bar on stderr (default: when stderr is a terminal)",
+    )  # fmt: skip
+    sw.set_defaults(func=_cmd_sweep)
+
     bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     comp = bench_sub.add_parser("components", help="ns per step of one actuator / friction")
@@ -458,6 +631,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--seconds", type=float, default=10.0, help="simulated time (s)")
     pl.add_argument("--batch", type=int, default=8, help="benches in the batch run")
     pl.set_defaults(func=_cmd_bench_plant)
+    sb = bench_sub.add_parser(
+        "sweep", help="sweep throughput: 1000 overlap-shift variants on 1 and 2 workers"
+    )
+    _common(sb, config=True, out=False)
+    sb.add_argument("--variants", type=int, default=1000, help="variants (3 s simulated each)")
+    sb.add_argument("--workers", default="1,2", metavar="N,M", help="worker counts to compare")
+    sb.add_argument("--dask", metavar="local|tcp://HOST:PORT", help="run on Dask instead")
+    sb.set_defaults(func=_cmd_bench_sweep)
     tb = bench_sub.add_parser("timing", help="server cycle latency vs cyclictest, same run")
     _common(tb, config=True, out=False)
     tb.add_argument("--seconds", type=float, default=60.0, help="run length (s)")

@@ -19,6 +19,7 @@ DOMAIN = ("plant", "plc", "ecu", "core")
 FORBIDDEN = {
     "asyncio", "socket", "selectors", "time", "logging", "threading",
     "can", "isotp", "udsoncan", "pymodbus", "asyncua", "zmq", "pydantic", "uvloop",
+    "multiprocessing", "concurrent", "dask", "distributed", "tqdm",
 }  # fmt: skip
 
 

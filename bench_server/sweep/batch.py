@@ -1,0 +1,101 @@
+"""Many variants in lockstep: one server (PLC, TCU, UDS) per variant, one kernel call per cycle.
+
+Each variant gets its own :class:`~bench_server.app.BenchServer` without endpoints; their
+plants are the rows of one :class:`~bench_server.plant.kernel.BatchBench`.  A cycle is, for
+every server, the first half of the server's own cycle (:meth:`BenchServer.control`), then
+one kernel call for all plants, then the second half (:meth:`BenchServer.finish`) -- the same
+order and code as ``bench-server run``, on a virtual clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from bench_server.app import BenchServer
+from bench_server.plant.kernel import BatchBench
+from bench_server.sweep.overlap import OverlapUpshift
+
+if TYPE_CHECKING:
+    from bench_server.config.schema import BenchConfig
+    from bench_server.plant.bench import BenchParams
+    from bench_server.plant.ports import PlantInputs, PlantOutputs
+
+
+class _Row:
+    """The plant of one server: row ``b`` of the shared batch (stepped by :func:`run_chunk`)."""
+
+    def __init__(self, batch: BatchBench, b: int) -> None:
+        self.batch, self.b = batch, b
+
+    def reset(self, gear: str | None, w_out_rad_s: float, pressure_bar: float) -> None:
+        self.batch.reset(gear, w_out_rad_s, pressure_bar, bench=self.b)
+
+    def set_params(self, params: BenchParams) -> None:
+        # one unit under test for the whole sweep: every row asks for the same elements
+        if params.elements != self.batch.params.elements:
+            self.batch.set_params(params)
+
+    def step(self, inputs: PlantInputs) -> PlantOutputs:
+        raise RuntimeError("a sweep's plants are stepped together by run_chunk")
+
+
+@dataclass(frozen=True, slots=True)
+class Shift:
+    """Which shift the procedure runs."""
+
+    from_gear: str = "3"
+    to_gear: str = "4"
+
+
+def run_chunk(
+    cfg: BenchConfig,
+    params: BenchParams,
+    shift: Shift,
+    variants: list[tuple[int, dict[str, float]]],
+    traces: frozenset[int] = frozenset(),
+) -> list[dict[str, Any]]:
+    """Run ``(index, parameters)`` variants in lockstep; return their result rows.
+
+    :param traces: indices whose per-cycle trace is kept (``row["trace"]``).
+    """
+    n = len(variants)
+    if n == 0:
+        return []
+    batch = BatchBench(params, n)
+    servers = [BenchServer(cfg, params, _Row(batch, b)) for b in range(n)]
+    procs = [
+        OverlapUpshift.with_defaults(
+            v, from_gear=shift.from_gear, to_gear=shift.to_gear,
+            key_mask=cfg.uds.key_mask, keep_trace=i in traces,
+        )
+        for i, v in variants
+    ]  # fmt: skip
+    for s, p in zip(servers, procs, strict=True):
+        p.begin(s)
+    active = list(range(n))
+    k = 0
+    rows: dict[int, dict[str, Any]] = {}
+    while active:
+        for b in active:
+            procs[b].before_cycle(servers[b])
+            servers[b].control()
+        # finished variants keep stepping with their last inputs (their rows are not read)
+        outs = batch.step_all([s.inputs for s in servers])
+        still = []
+        for b in active:
+            s = servers[b]
+            s.plant_done(outs[b], k)
+            s.finish(k)
+            p = procs[b]
+            p.after_cycle(s)
+            if p.done(s):
+                idx = variants[b][0]
+                rows[b] = p.result(s, idx)
+                if p.keep_trace:
+                    rows[b]["trace"] = p.trace
+            else:
+                still.append(b)
+        active = still
+        k += 1
+    return [rows[b] for b in range(n)]

@@ -1,0 +1,228 @@
+"""The overlapping-upshift test procedure, in process: a tester inside the server's cycle.
+
+The same steps and verdicts as the automation's ``overlap_upshift`` (automation/procedures.py)
+against the same PLC, TCU (with its UDS server and routine 0x0201) and plant, on the virtual
+clock of the cycle and without sockets: UDS requests go to the TCU's UDS server as bytes, the
+PLC's commands are written into its inputs, the output torque is read from the cycle's plant
+outputs.
+
+Per variant (``duration_s`` simulated in all):
+
+1. t = 0: the bench in its ``[start]`` state; output speed and input torque set points of the
+   variant, the from-gear at ``hold_bar`` (the automation's gear command);
+2. ``settle_s`` later: the output torque before the shift; UDS 10 03, 27 01/02 (key = seed
+   XOR key mask), 31 01 0201 (from, to, tau);
+3. every cycle until the routine's final answer: the output torque's minimum and maximum, the
+   friction work of C1 and C2;
+4. the final answer: status and synchronisation time; UDS 10 01 (the TCU takes its elements
+   back) and the to-gear at ``hold_bar``; on to ``duration_s``.
+
+Verdicts (as the plan's ``[overlap_upshift]``): synchronised; synchronisation time within
+[``sync_time_min_ms``, ``sync_time_max_ms``]; dip = before - min <= ``max_torque_dip_nm``;
+peak = max - before <= ``max_torque_peak_nm``.  The automation samples the torque over
+Modbus every ~5 ms, this procedure every cycle: near a limit its dip and peak can be a little
+larger than the automation's.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from bench_server.app import BenchServer
+
+#: name -> (default, low, high); defaults are the smoke plan's (tested)
+PARAMS: dict[str, tuple[float, float, float]] = {
+    "tau_ms": (250.0, 0.0, 5000.0),
+    "input_torque_nm": (50.0, -400.0, 400.0),
+    "output_speed_rad_s": (100.0, 5.0, 600.0),
+    "hold_bar": (12.0, 0.0, 16.0),
+    "settle_s": (1.0, 0.05, 30.0),
+    "duration_s": (3.0, 0.1, 120.0),
+    "sync_time_min_ms": (100.0, 0.0, 65535.0),
+    "sync_time_max_ms": (700.0, 0.0, 65535.0),
+    "max_torque_dip_nm": (250.0, 0.0, 1e5),
+    "max_torque_peak_nm": (900.0, 0.0, 1e5),
+}
+ALIASES = {"tau": "tau_ms", "input_torque": "input_torque_nm", "speed": "output_speed_rad_s"}
+#: parameters that must be whole numbers (they travel as integers in the UDS record)
+INTEGER = frozenset({"tau_ms"})
+
+#: CSV columns of a result, in order
+COLUMNS = (
+    "variant", *PARAMS, "status", "synchronised", "sync_time_ms", "torque_before_nm",
+    "torque_dip_nm", "torque_peak_nm", "energy_c1_j", "energy_c2_j", "plc_mode", "fault_code",
+    "pass_synchronised", "pass_sync_time", "pass_torque_dip", "pass_torque_peak", "verdict",
+    "error",
+)  # fmt: skip
+
+
+def gear_code(gear: str) -> int:
+    """Gear name -> the routine's gear byte (R = 10)."""
+    return 10 if gear == "R" else int(gear)
+
+
+@dataclass
+class OverlapUpshift:
+    """One variant of the procedure, stepped by :class:`~bench_server.sweep.batch.Lockstep`."""
+
+    values: dict[str, float]
+    from_gear: str = "3"
+    to_gear: str = "4"
+    key_mask: int = 0x5A3C96E1
+    keep_trace: bool = False
+    phase: str = "settle"  # settle -> shift -> after
+    before_nm: float = 0.0
+    t_min_nm: float = float("inf")
+    t_max_nm: float = float("-inf")
+    e_c1_j: float = 0.0
+    e_c2_j: float = 0.0
+    status: int | None = None
+    sync_ms: int | None = None
+    error: str = ""
+    t_shift_s: float = 0.0
+    trace: list[tuple[float, ...]] = field(default_factory=list)
+    _c: tuple[int, int] = (0, 0)
+
+    @classmethod
+    def with_defaults(cls, given: dict[str, float], **kw: Any) -> OverlapUpshift:
+        """Make a variant: the given parameters over the defaults."""
+        return cls({k: given.get(k, d) for k, (d, _, _) in PARAMS.items()}, **kw)
+
+    def begin(self, s: BenchServer) -> None:
+        """Step 1 (before the first cycle)."""
+        v = self.values
+        s.plc_in.output_speed_set_rad_s = v["output_speed_rad_s"]
+        s.plc_in.input_torque_set_nm = v["input_torque_nm"]
+        self._gear(s, self.from_gear)
+        gears = s.tcu.p.gears
+        off = set(gears[self.from_gear]) - set(gears[self.to_gear])
+        on = set(gears[self.to_gear]) - set(gears[self.from_gear])
+        names = s.params.train.element_names
+        if len(off) == 1 and len(on) == 1:
+            self._c = (names.index(off.pop()), names.index(on.pop()))
+
+    def _gear(self, s: BenchServer, gear: str) -> None:
+        from bench_server.ecu.tcu import TcuCommand
+
+        els = s.tcu.p.gears[gear]
+        hold = self.values["hold_bar"]
+        s.tcu.manual(TcuCommand(tuple(hold if n in els else 0.0 for n in s.tcu.p.elements)))
+
+    def _ask(self, s: BenchServer, req: bytes) -> bytes | None:
+        """One UDS request; the positive answer, or None with the error recorded."""
+        replies = s.uds.request(req, s.t_s)
+        if not replies:
+            self.error = f"no answer to {req[:1].hex()}"
+            return None
+        r = replies[-1]
+        if r[0] == 0x7F and not (len(r) >= 3 and r[2] == 0x78):
+            self.error = f"NRC 0x{r[2]:02X} to service 0x{req[0]:02X}"
+            return None
+        return r
+
+    def before_cycle(self, s: BenchServer) -> None:
+        """Step 2 at the end of the settling time."""
+        if self.phase != "settle" or s.t_s < self.values["settle_s"] - 1e-9:
+            return
+        self.phase = "shift"
+        self.t_shift_s = s.t_s
+        self.before_nm = s.last.t_out_nm if s.last is not None else 0.0
+        self.t_min_nm = self.t_max_nm = self.before_nm
+        s.uds_replies.clear()
+        if self._ask(s, b"\x10\x03") is None:
+            return self._abort()
+        seed = self._ask(s, b"\x27\x01")
+        if seed is None or len(seed) < 6:
+            return self._abort()
+        key = int.from_bytes(seed[2:6], "big") ^ self.key_mask
+        if self._ask(s, b"\x27\x02" + key.to_bytes(4, "big")) is None:
+            return self._abort()
+        opts = bytes((gear_code(self.from_gear), gear_code(self.to_gear)))
+        opts += int(self.values["tau_ms"]).to_bytes(2, "big")
+        r = self._ask(s, b"\x31\x01\x02\x01" + opts)
+        if r is None:
+            return self._abort()
+        if r[0] == 0x71:  # answered at once
+            self._final(s, r)
+
+    def _abort(self) -> None:
+        self.phase = "after"
+
+    def _final(self, s: BenchServer, r: bytes) -> None:
+        if len(r) >= 9:
+            status, sync_ms, _tau = struct.unpack(">BHH", r[4:9])
+            self.status, self.sync_ms = status, sync_ms
+        else:
+            self.error = f"short routine result {r.hex()}"
+        self._ask(s, b"\x10\x01")
+        self._gear(s, self.to_gear)
+        self.phase = "after"
+
+    def after_cycle(self, s: BenchServer) -> None:
+        """Step 3: after each cycle's plant step."""
+        out = s.last
+        if out is None or self.phase != "shift":
+            return
+        t = out.t_out_nm
+        self.t_min_nm = min(self.t_min_nm, t)
+        self.t_max_nm = max(self.t_max_nm, t)
+        i1, i2 = self._c
+        dt = s.params.cycle_s
+        self.e_c1_j += abs(out.element_torque_nm[i1] * out.slip_rad_s[i1]) * dt
+        self.e_c2_j += abs(out.element_torque_nm[i2] * out.slip_rad_s[i2]) * dt
+        if self.keep_trace:
+            self.trace.append(
+                (s.t_s - self.t_shift_s, out.pressures_bar[i1], out.pressures_bar[i2], t,
+                 out.w_in_rad_s, out.element_torque_nm[i1], out.element_torque_nm[i2])
+            )  # fmt: skip
+        while s.uds_replies:
+            r = s.uds_replies.popleft()
+            if r[:4] == b"\x71\x01\x02\x01":
+                self._final(s, r)
+                return
+            if r[0] == 0x7F and r[2] != 0x78:
+                self.error = f"NRC 0x{r[2]:02X} to the routine"
+                self._abort()
+                return
+
+    def done(self, s: BenchServer) -> bool:
+        """Whether the simulated time is over."""
+        return s.t_s >= self.values["duration_s"] - 1e-9
+
+    def result(self, s: BenchServer, index: int) -> dict[str, Any]:
+        """Return the variant's row (:data:`COLUMNS`)."""
+        v = self.values
+        if self.phase == "shift" and not self.error:
+            self.error = "routine still running at the end of duration_s"
+        synced = self.status == 0
+        sync = float(self.sync_ms) if synced and self.sync_ms is not None else None
+        measured = self.phase != "settle" and self.t_min_nm != float("inf")
+        dip = self.before_nm - self.t_min_nm if measured else None
+        peak = self.t_max_nm - self.before_nm if measured else None
+        checks = {
+            "pass_synchronised": synced,
+            "pass_sync_time": sync is not None
+            and v["sync_time_min_ms"] <= sync <= v["sync_time_max_ms"],
+            "pass_torque_dip": dip is not None and dip <= v["max_torque_dip_nm"],
+            "pass_torque_peak": peak is not None and peak <= v["max_torque_peak_nm"],
+        }
+        return {
+            "variant": index,
+            **v,
+            "status": self.status,
+            "synchronised": synced,
+            "sync_time_ms": sync,
+            "torque_before_nm": self.before_nm,
+            "torque_dip_nm": dip,
+            "torque_peak_nm": peak,
+            "energy_c1_j": self.e_c1_j,
+            "energy_c2_j": self.e_c2_j,
+            "plc_mode": int(s.plc.mode),
+            "fault_code": int(s.plc.fault),
+            **checks,
+            "verdict": "pass" if all(checks.values()) and not self.error else "fail",
+            "error": self.error,
+        }

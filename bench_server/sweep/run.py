@@ -1,0 +1,172 @@
+"""Run a sweep's variants in chunks: local worker processes (default) or a Dask cluster.
+
+A chunk is a list of variants run in lockstep by :func:`~bench_server.sweep.batch.run_chunk`
+in one worker; chunks are sized so every worker gets the same number of them.  Results come
+back as chunks complete (the progress bar counts variants) and are returned in variant order.
+
+* local: a :class:`concurrent.futures.ProcessPoolExecutor` with ``workers`` processes
+  (forked on Linux: the parent has loaded the compiled kernel already);
+* ``dask="local"``: a ``distributed.LocalCluster`` of ``workers`` single-threaded worker
+  processes on 127.0.0.1 (no dashboard);
+* ``dask="tcp://HOST:8786"``: an existing Dask distributed scheduler; every worker needs the
+  same bench-server installed (the config and the bench parameters travel with the chunks).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from bench_server.sweep.batch import Shift, run_chunk
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterator
+
+    from bench_server.config.schema import BenchConfig
+    from bench_server.plant.bench import BenchParams
+
+#: variants per chunk at most: the kernel call is shared by this many, more buys little
+MAX_CHUNK = 64
+
+
+class SweepError(RuntimeError):
+    """The sweep could not run (no cluster, a worker failed); the message says which."""
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """What to run where."""
+
+    workers: int
+    dask: str | None = None
+    chunk: int | None = None
+
+
+def chunks(n: int, workers: int, chunk: int | None = None) -> list[range]:
+    """Split ``range(n)`` into chunks, a multiple of ``workers`` of them when sized freely."""
+    if n == 0:
+        return []
+    if chunk is None:
+        count = max(workers, math.ceil(n / MAX_CHUNK))
+        count = math.ceil(count / workers) * workers
+        chunk = math.ceil(n / count)
+    return [range(i, min(n, i + chunk)) for i in range(0, n, chunk)]
+
+
+def _local(
+    cfg: BenchConfig,
+    params: BenchParams,
+    shift: Shift,
+    jobs: list[list[tuple[int, dict[str, float]]]],
+    traces: frozenset[int],
+    workers: int,
+) -> Iterator[list[dict[str, Any]]]:
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pending = {pool.submit(run_chunk, cfg, params, shift, job, traces) for job in jobs}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _dask(
+    cfg: BenchConfig,
+    params: BenchParams,
+    shift: Shift,
+    jobs: list[list[tuple[int, dict[str, float]]]],
+    traces: frozenset[int],
+    workers: int,
+    address: str,
+) -> Iterator[list[dict[str, Any]]]:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as err:  # pragma: no cover - distributed is a pinned dependency
+        raise SweepError(f"dask distributed is not installed: {err}") from None
+    cluster = None
+    try:
+        if address == "local":
+            cluster = LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, silence_logs=logging.ERROR,
+            )  # fmt: skip
+            client = Client(cluster)
+        else:
+            client = Client(address, timeout="5s")
+    except (OSError, TimeoutError, ValueError) as err:
+        if cluster is not None:
+            cluster.close()
+        raise SweepError(f"--dask {address}: cannot connect: {err}") from None
+    try:
+        cfg_f, params_f = client.scatter([cfg, params], broadcast=True)
+        futs = [
+            client.submit(run_chunk, cfg_f, params_f, shift, job, traces, pure=False)
+            for job in jobs
+        ]
+        for fut in as_completed(futs):
+            yield fut.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_sweep(
+    cfg: BenchConfig,
+    params: BenchParams,
+    shift: Shift,
+    variants: list[dict[str, float]],
+    plan: Plan,
+    traces: frozenset[int] = frozenset(),
+    progress: Callable[[int], None] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Run every variant; return the rows (variant order) and how it ran (timing, backend).
+
+    :param progress: called with the number of variants each finished chunk held.
+    :raises SweepError: the cluster cannot be reached or a chunk failed.
+    """
+    if plan.workers < 1:
+        raise SweepError(f"--workers must be >= 1, got {plan.workers}")
+    parts = chunks(len(variants), plan.workers, plan.chunk)
+    jobs = [[(i, variants[i]) for i in r] for r in parts]
+    t0 = time.perf_counter()
+    if plan.dask is None:
+        it = _local(cfg, params, shift, jobs, traces, plan.workers)
+    else:
+        it = _dask(cfg, params, shift, jobs, traces, plan.workers, plan.dask)
+    rows: list[dict[str, Any]] = []
+    try:
+        for got in it:
+            rows.extend(got)
+            if progress is not None:
+                progress(len(got))
+    except SweepError:
+        raise
+    except Exception as err:
+        raise SweepError(f"a sweep chunk failed: {type(err).__name__}: {err}") from err
+    wall = time.perf_counter() - t0
+    rows.sort(key=lambda r: int(r["variant"]))
+    sim = sum(float(r["duration_s"]) for r in rows)
+    return rows, {
+        "backend": "processes" if plan.dask is None else f"dask {plan.dask}",
+        "workers": plan.workers,
+        "chunks": len(jobs),
+        "chunk_size": max((len(j) for j in jobs), default=0),
+        "variants": len(rows),
+        "wall_s": wall,
+        "variants_per_s": len(rows) / wall if wall > 0 else None,
+        "simulated_s": sim,
+        "real_time_factor": sim / wall if wall > 0 else None,
+        "cpu_count": os.cpu_count(),
+    }

@@ -1,0 +1,129 @@
+"""The in-process overlap-shift procedure: the lockstep batch is the server's own cycle, a
+variant's result does not depend on its batch, and the verdicts follow the physics."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bench_server.app import BenchServer
+from bench_server.config.loader import load_config
+from bench_server.config.plant import load_bench_params
+from bench_server.plant.kernel import FastBench
+from bench_server.sweep.batch import Shift, run_chunk
+from bench_server.sweep.overlap import PARAMS, OverlapUpshift
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def bench() -> tuple[Any, Any]:
+    cfg = load_config(None)
+    return cfg, load_bench_params(cfg, None)
+
+
+def single(cfg: Any, params: Any, values: dict[str, float], **kw: Any) -> dict[str, Any]:
+    """One variant on one server stepped by its own ``cycle`` (as ``bench-server run``)."""
+    s = BenchServer(cfg, params, FastBench(params))
+    p = OverlapUpshift.with_defaults(values, **{"key_mask": cfg.uds.key_mask, **kw})
+    p.begin(s)
+    k = 0
+    while True:
+        p.before_cycle(s)
+        s.cycle(k)
+        p.after_cycle(s)
+        k += 1
+        if p.done(s):
+            row = p.result(s, 0)
+            row["trace"] = p.trace
+            return row
+
+
+def test_lockstep_rows_equal_the_servers_own_cycle(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    v = {"tau_ms": 300.0, "duration_s": 2.0}
+    want = single(cfg, params, v, keep_trace=True)
+    (got,) = run_chunk(cfg, params, Shift(), [(0, v)], traces=frozenset({0}))
+    assert got == want  # bit for bit, trace included
+    assert len(got["trace"]) > 500
+
+
+def test_a_variant_does_not_depend_on_its_batch(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    vs = [
+        (0, {"tau_ms": 200.0}),
+        (1, {"tau_ms": 350.0}),
+        (2, {"tau_ms": 350.0, "input_torque_nm": 80.0}),
+    ]
+    together = run_chunk(cfg, params, Shift(), vs)
+    alone = run_chunk(cfg, params, Shift(), [vs[1]])
+    assert together[1] == {**alone[0], "variant": 1}
+    assert together[1] != together[2]  # the torque changes the result
+    assert [r["variant"] for r in together] == [0, 1, 2]
+
+
+def test_the_good_unit_passes_at_250_ms_like_the_smoke_plan(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    (r,) = run_chunk(cfg, params, Shift(), [(0, {})])
+    assert r["error"] == ""
+    assert r["verdict"] == "pass"
+    assert r["status"] == 0
+    assert 400.0 <= r["sync_time_ms"] <= 470.0  # smoke plan: good unit 432 ms
+    ideal = 50.0 * 2.314815  # T_out = R_3 T_in without losses
+    assert 0.97 * ideal < r["torque_before_nm"] < ideal  # the open elements' drag takes ~1 %
+    assert r["plc_mode"] == 3  # still running
+
+
+def test_a_long_sleep_ties_up_and_a_very_long_one_fails(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    rows = run_chunk(
+        cfg, params, Shift(), [(i, {"tau_ms": t}) for i, t in enumerate((250.0, 400.0, 900.0))]
+    )
+    e1 = [r["energy_c1_j"] for r in rows]
+    assert e1[0] < 5.0 < e1[1]  # C1 slips under load only when both elements hold (tie-up)
+    assert rows[1]["torque_dip_nm"] > rows[0]["torque_dip_nm"]
+    late = rows[2]
+    assert late["sync_time_ms"] > 900.0  # C2 cannot synchronise before C1 lets go
+    assert late["pass_sync_time"] is False
+    assert late["verdict"] == "fail"
+
+
+def test_a_wrong_security_key_is_an_error_not_a_verdict(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    r = single(cfg, params, {"duration_s": 1.5}, key_mask=cfg.uds.key_mask ^ 1)
+    assert r["error"] == "NRC 0x35 to service 0x27"  # invalidKey
+    assert r["status"] is None
+    assert r["verdict"] == "fail"
+
+
+def test_a_routine_that_cannot_finish_in_time_says_so(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    (r,) = run_chunk(cfg, params, Shift(), [(0, {"tau_ms": 250.0, "duration_s": 1.2})])
+    assert r["error"] == "routine still running at the end of duration_s"
+    assert r["verdict"] == "fail"
+
+
+def test_a_uut_defect_of_the_config_is_swept_too(bench: tuple[Any, Any], tmp_path: Path) -> None:
+    cfg_file = tmp_path / "slow.toml"
+    cfg_file.write_text('[uut]\ndefects = [{ kind = "slow_fill", element = "K27" }]\n')
+    cfg = load_config(str(cfg_file))
+    (bad,) = run_chunk(cfg, load_bench_params(cfg, str(cfg_file)), Shift(), [(0, {})])
+    (good,) = run_chunk(*bench, Shift(), [(0, {})])
+    assert bad["sync_time_ms"] > good["sync_time_ms"] + 200.0  # twice the gap to fill
+    assert bad["verdict"] == "fail"
+
+
+def test_defaults_are_the_smoke_plans() -> None:
+    plan = tomllib.loads((ROOT / "automation" / "plans" / "smoke.toml").read_text())
+    ou, init = plan["overlap_upshift"], plan["init"]
+    d = {k: v[0] for k, v in PARAMS.items()}
+    assert (d["tau_ms"], d["input_torque_nm"], d["output_speed_rad_s"], d["hold_bar"]) == (
+        ou["tau_ms"], init["input_torque_nm"], init["output_speed_rad_s"], init["hold_bar"],
+    )  # fmt: skip
+    assert [d["sync_time_min_ms"], d["sync_time_max_ms"]] == ou["sync_time_ms"]
+    assert d["max_torque_dip_nm"] == ou["max_torque_dip_nm"]
+    assert d["max_torque_peak_nm"] == ou["max_torque_peak_nm"]
+    assert (ou["from_gear"], ou["to_gear"]) == (Shift().from_gear, Shift().to_gear)

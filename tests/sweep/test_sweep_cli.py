@@ -1,0 +1,137 @@
+"""``bench-server sweep`` end to end: files, progress, local processes, Dask (LocalCluster and
+an existing scheduler on loopback) giving the same results, and bad input refused."""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+import sys
+from typing import TYPE_CHECKING, Any
+
+import pytest
+
+from bench_server.benchmarks.common import free_port
+from bench_server.sweep.report import read_csv
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+
+def sweep(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "bench_server", "sweep", *args],
+        capture_output=True, text=True, timeout=timeout,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any], str]:
+    out = tmp_path_factory.mktemp("sweep")
+    p = sweep("--param", "tau=200:300:100", "--param", "input_torque=40,60", "--out", str(out),
+              "--workers", "2", "--json", "--progress", "--traces", "2")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return out, json.loads(p.stdout), p.stderr
+
+
+def test_a_local_sweep_writes_results_figures_and_a_summary(
+    local_run: tuple[Path, dict[str, Any], str],
+) -> None:
+    out, summary, stderr = local_run
+    rows = read_csv(out / "results.csv")
+    assert [(r["tau_ms"], r["input_torque_nm"]) for r in rows] == [
+        ("200.0", "40.0"), ("200.0", "60.0"), ("300.0", "40.0"), ("300.0", "60.0"),
+    ]  # fmt: skip
+    assert all(r["status"] == "0" and r["error"] == "" for r in rows)
+    assert rows[0]["sync_time_ms"] != rows[1]["sync_time_ms"]  # the torque matters
+    assert summary["variants"] == 4
+    assert summary["backend"] == "processes"
+    assert summary["workers"] == 2
+    assert summary["passed"] + summary["failed"] == 4
+    assert summary["passed"] == sum(r["verdict"] == "pass" for r in rows)
+    assert summary["simulated_s"] == 12.0
+    assert summary["variants_per_s"] > 0
+    assert json.loads((out / "summary.json").read_text())["variants"] == 4
+    for png in ("sweep.png", "traces.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "variant" in stderr  # the progress bar
+    assert "Traceback" not in stderr
+
+
+def test_dask_local_cluster_gives_the_same_results(
+    local_run: tuple[Path, dict[str, Any], str], tmp_path: Path
+) -> None:
+    out, _, _ = local_run
+    p = sweep("--param", "tau=200:300:100", "--param", "input_torque=40,60", "--out", str(tmp_path),
+              "--workers", "2", "--dask", "local", "--json", "--no-figures")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["backend"] == "dask local"
+    assert (tmp_path / "results.csv").read_text() == (out / "results.csv").read_text()
+
+
+def test_an_existing_dask_scheduler_on_loopback(
+    local_run: tuple[Path, dict[str, Any], str], tmp_path: Path
+) -> None:
+    from distributed import LocalCluster
+
+    out, _, _ = local_run
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+        scheduler_port=free_port(), dashboard_address=None, silence_logs=logging.ERROR,
+    ) as cluster:  # fmt: skip
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        p = sweep("--param", "tau=200:300:100", "--param", "input_torque=40,60", "--out",
+                  str(tmp_path), "--dask", address, "--json", "--no-figures")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["backend"] == f"dask {address}"
+    assert (tmp_path / "results.csv").read_text() == (out / "results.csv").read_text()
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
+    address = f"tcp://127.0.0.1:{free_port()}"  # nobody listens
+    p = sweep("--param", "tau=250", "--out", str(tmp_path), "--dask", address, timeout=120)
+    assert p.returncode == 1
+    assert f"--dask {address}: cannot connect" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (
+            ["--param", "tau=400:100:10"],
+            "command line: --param: tau=400:100:10: stop 100 is below start 400",
+        ),
+        (["--param", "sleep=1"], "unknown parameter 'sleep'"),
+        (["--param", "tau=250.5"], "tau_ms must be whole numbers"),
+        (["--shift", "3-6"], "--shift: 3-6 is not a single-swap shift"),
+        (["--shift", "3-11"], "--shift: unknown gear"),
+        (["--workers", "0"], "--workers: must be >= 1"),
+        (["--config", "/nonexistent/bench.toml"], "/nonexistent/bench.toml"),
+    ],
+)
+def test_bad_input_exits_2_naming_the_option(tmp_path: Path, args: list[str], says: str) -> None:
+    p = sweep(*args, "--out", str(tmp_path), timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert says in p.stderr
+    assert "Traceback" not in p.stderr
+    assert not (tmp_path / "results.csv").exists()
+
+
+def test_the_sweep_benchmark_compares_worker_counts() -> None:
+    p = subprocess.run(
+        [sys.executable, "-m", "bench_server", "bench", "sweep", "--variants", "8",
+         "--workers", "1,2", "--json"],
+        capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert res["variants"] == 8
+    assert [r["workers"] for r in res["runs"]] == [1, 2]
+    for r in res["runs"]:
+        assert r["errors"] == 0
+        assert r["passed"] == 8  # tau 150-151 ms, 30-90 N*m: all inside the smoke limits
+        assert r["wall_s"] > 0
+    assert res["runs"][0]["scaling"] == 1.0
+    assert isinstance(res["goal_met"], bool)
