@@ -415,7 +415,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     cfg = load_config(args.config)
     params = load_bench_params(cfg, args.config)
+    from bench_server.plant.defects import KINDS
+
     limits = {k: (lo, hi) for k, (_d, lo, hi) in overlap.PARAMS.items()}
+    limits |= overlap.defect_params(KINDS, params.train.element_names)
     try:
         varied, variants = parse_grid(args.param, limits, overlap.ALIASES)
     except GridError as err:

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from bench_server.app import BenchServer
 from bench_server.plant.kernel import BatchBench
-from bench_server.sweep.overlap import OverlapUpshift
+from bench_server.sweep.overlap import OverlapUpshift, defects_of
 
 if TYPE_CHECKING:
     from bench_server.config.schema import BenchConfig
@@ -40,6 +40,26 @@ class _Row:
         raise RuntimeError("a sweep's plants are stepped together by run_chunk")
 
 
+def with_defects(cfg: BenchConfig, factors: dict[str, float]) -> BenchConfig:
+    """``cfg`` with the defect factors ``{"<kind>.<element>": factor}`` in its ``[uut]``.
+
+    A factor replaces a configured defect of the same kind and element.
+    """
+    if not factors:
+        return cfg
+    from bench_server.config.server import DefectConfig
+
+    keys = {tuple(k.split(".", 1)) for k in factors}
+    keep = tuple(d for d in cfg.uut.defects if (d.kind, d.element) not in keys)
+    new = tuple(
+        DefectConfig.model_validate(
+            {"kind": k.split(".", 1)[0], "element": k.split(".", 1)[1], "factor": f}
+        )
+        for k, f in factors.items()
+    )
+    return cfg.model_copy(update={"uut": cfg.uut.model_copy(update={"defects": keep + new})})
+
+
 @dataclass(frozen=True, slots=True)
 class Shift:
     """Which shift the procedure runs."""
@@ -62,6 +82,10 @@ def run_chunk(
     n = len(variants)
     if n == 0:
         return []
+    defects = defects_of(variants[0][1])
+    if any(defects_of(v) != defects for _, v in variants):
+        raise ValueError("the variants of a chunk must have the same defect factors")
+    cfg = with_defects(cfg, defects)
     batch = BatchBench(params, n)
     servers = [BenchServer(cfg, params, _Row(batch, b)) for b in range(n)]
     procs = [
@@ -91,7 +115,7 @@ def run_chunk(
             p.after_cycle(s)
             if p.done(s):
                 idx = variants[b][0]
-                rows[b] = p.result(s, idx)
+                rows[b] = {**p.result(s, idx), **defects}
                 if p.keep_trace:
                     rows[b]["trace"] = p.trace
             else:

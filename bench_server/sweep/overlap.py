@@ -49,6 +49,26 @@ PARAMS: dict[str, tuple[float, float, float]] = {
 ALIASES = {"tau": "tau_ms", "input_torque": "input_torque_nm", "speed": "output_speed_rad_s"}
 #: parameters that must be whole numbers (they travel as integers in the UDS record)
 INTEGER = frozenset({"tau_ms"})
+#: range of a UUT defect factor parameter ``<kind>.<element>`` (1.0 = the good element)
+DEFECT_FACTOR = (0.05, 10.0)
+
+
+def defect_params(
+    kinds: dict[str, float | None], elements: tuple[str, ...]
+) -> dict[str, tuple[float, float]]:
+    """Return the defect factor parameters ``<kind>.<element>`` -> allowed range.
+
+    Every defect kind with a factor (``bench_server.plant.defects.KINDS``) on every shift
+    element: a sweep over ``slow_fill.K27=1:2:0.1`` asks at which severity the procedure
+    catches the defect.
+    """
+    return {f"{k}.{e}": DEFECT_FACTOR for k, f in kinds.items() if f is not None for e in elements}
+
+
+def defects_of(variant: dict[str, float]) -> dict[str, float]:
+    """Return the defect factor parameters of a variant (the names with a dot)."""
+    return {k: v for k, v in variant.items() if "." in k}
+
 
 #: CSV columns of a result, in order
 COLUMNS = (
@@ -197,6 +217,8 @@ class OverlapUpshift:
         v = self.values
         if self.phase == "shift" and not self.error:
             self.error = "routine still running at the end of duration_s"
+        if self.phase == "settle":
+            self.error = "the routine did not start: settle_s >= duration_s"
         synced = self.status == 0
         sync = float(self.sync_ms) if synced and self.sync_ms is not None else None
         measured = self.phase != "settle" and self.t_min_nm != float("inf")

@@ -22,12 +22,17 @@ MAX_SERIES = 8
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
-    """One line per variant, the :data:`COLUMNS` (empty cell = no value)."""
+    """One line per variant, the :data:`COLUMNS` (empty cell = no value).
+
+    Defect factor parameters (``slow_fill.K27``) get a column each after ``variant``.
+    """
+    extra = sorted({k for r in rows for k in r} - {*COLUMNS, "trace"})  # defect factors
+    cols = (COLUMNS[0], *extra, *COLUMNS[1:])
     with path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(COLUMNS)
+        w.writerow(cols)
         for r in rows:
-            w.writerow(["" if r.get(c) is None else r[c] for c in COLUMNS])
+            w.writerow(["" if r.get(c) is None else r[c] for c in cols])
     return path
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from bench_server.sweep.batch import Shift, run_chunk
+from bench_server.sweep.overlap import defects_of
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterator
@@ -138,8 +139,15 @@ def run_sweep(
     """
     if plan.workers < 1:
         raise SweepError(f"--workers must be >= 1, got {plan.workers}")
-    parts = chunks(len(variants), plan.workers, plan.chunk)
-    jobs = [[(i, variants[i]) for i in r] for r in parts]
+    # the variants of a chunk share one plant: group them by their defect factors first
+    groups: dict[tuple[tuple[str, float], ...], list[int]] = {}
+    for i, v in enumerate(variants):
+        groups.setdefault(tuple(sorted(defects_of(v).items())), []).append(i)
+    jobs = []
+    for idx in groups.values():
+        share = max(1, round(plan.workers * len(idx) / len(variants)))
+        for r in chunks(len(idx), share, plan.chunk):
+            jobs.append([(idx[j], variants[idx[j]]) for j in r])
     t0 = time.perf_counter()
     if plan.dask is None:
         it = _local(cfg, params, shift, jobs, traces, plan.workers)

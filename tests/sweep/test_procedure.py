@@ -106,6 +106,19 @@ def test_a_routine_that_cannot_finish_in_time_says_so(bench: tuple[Any, Any]) ->
     assert r["verdict"] == "fail"
 
 
+def test_no_start_and_a_gear_not_engaged_are_errors(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    late, dry = run_chunk(
+        cfg, params, Shift(),
+        [(0, {"settle_s": 2.0, "duration_s": 1.0}), (1, {"hold_bar": 0.0, "duration_s": 1.5})],
+    )  # fmt: skip
+    assert late["error"] == "the routine did not start: settle_s >= duration_s"
+    assert late["torque_dip_nm"] is None
+    assert late["verdict"] == "fail"
+    assert dry["error"] == "NRC 0x22 to service 0x31"  # conditionsNotCorrect: not in gear 3
+    assert dry["verdict"] == "fail"
+
+
 def test_a_uut_defect_of_the_config_is_swept_too(bench: tuple[Any, Any], tmp_path: Path) -> None:
     cfg_file = tmp_path / "slow.toml"
     cfg_file.write_text('[uut]\ndefects = [{ kind = "slow_fill", element = "K27" }]\n')
@@ -127,3 +140,29 @@ def test_defaults_are_the_smoke_plans() -> None:
     assert d["max_torque_dip_nm"] == ou["max_torque_dip_nm"]
     assert d["max_torque_peak_nm"] == ou["max_torque_peak_nm"]
     assert (ou["from_gear"], ou["to_gear"]) == (Shift().from_gear, Shift().to_gear)
+
+
+def test_a_defect_factor_is_a_sweep_parameter(bench: tuple[Any, Any], tmp_path: Path) -> None:
+    from bench_server.sweep.run import Plan, run_sweep
+
+    cfg, params = bench
+    vs = [{"slow_fill.K27": f, "tau_ms": 250.0} for f in (1.0, 2.0)]
+    vs += [{"slow_fill.K27": 2.0, "tau_ms": 400.0}]
+    rows, info = run_sweep(cfg, params, Shift(), vs, Plan(workers=1))
+    assert info["chunks"] == 2  # one plant per chunk: grouped by the defect factors
+    good, slow, slow400 = rows
+    assert [r["variant"] for r in rows] == [0, 1, 2]
+    assert slow400["slow_fill.K27"] == 2.0
+    (ref_good,) = run_chunk(cfg, params, Shift(), [(0, {})])
+    assert {**good, "slow_fill.K27": None} == {**ref_good, "slow_fill.K27": None}  # 1.0 = good
+    cfg_file = tmp_path / "slow.toml"
+    cfg_file.write_text('[uut]\ndefects = [{ kind = "slow_fill", element = "K27" }]\n')
+    cfg2 = load_config(str(cfg_file))
+    (ref_slow,) = run_chunk(cfg2, load_bench_params(cfg2, str(cfg_file)), Shift(), [(1, {})])
+    assert {**slow, "slow_fill.K27": None} == {**ref_slow, "slow_fill.K27": None}  # 2.0 = default
+    assert slow["verdict"] == "fail"
+
+
+def test_a_chunk_has_one_plant(bench: tuple[Any, Any]) -> None:
+    with pytest.raises(ValueError, match="same defect factors"):
+        run_chunk(*bench, Shift(), [(0, {"weak_clutch.K81": 0.7}), (1, {})])
