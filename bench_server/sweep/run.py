@@ -61,17 +61,24 @@ def chunks(n: int, workers: int, chunk: int | None = None) -> list[range]:
     return [range(i, min(n, i + chunk)) for i in range(0, n, chunk)]
 
 
-def _local(
-    cfg: BenchConfig,
-    params: BenchParams,
-    shift: Shift,
-    jobs: list[list[tuple[int, dict[str, float]]]],
-    traces: frozenset[int],
-    workers: int,
-) -> Iterator[list[dict[str, Any]]]:
+Job = list[tuple[int, dict[str, float]]]
+
+
+@dataclass(frozen=True, slots=True)
+class Work:
+    """What every chunk needs besides its variants."""
+
+    cfg: BenchConfig
+    params: BenchParams
+    shift: Shift
+    traces: frozenset[int]
+
+
+def _local(work: Work, jobs: list[Job], workers: int) -> Iterator[list[dict[str, Any]]]:
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending = {pool.submit(run_chunk, cfg, params, shift, job, traces) for job in jobs}
+        w = work
+        pending = {pool.submit(run_chunk, w.cfg, w.params, w.shift, j, w.traces) for j in jobs}
         try:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -83,13 +90,7 @@ def _local(
 
 
 def _dask(
-    cfg: BenchConfig,
-    params: BenchParams,
-    shift: Shift,
-    jobs: list[list[tuple[int, dict[str, float]]]],
-    traces: frozenset[int],
-    workers: int,
-    address: str,
+    work: Work, jobs: list[Job], workers: int, address: str
 ) -> Iterator[list[dict[str, Any]]]:
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -110,10 +111,10 @@ def _dask(
             cluster.close()
         raise SweepError(f"--dask {address}: cannot connect: {err}") from None
     try:
-        cfg_f, params_f = client.scatter([cfg, params], broadcast=True)
+        cfg_f, params_f = client.scatter([work.cfg, work.params], broadcast=True)
         futs = [
-            client.submit(run_chunk, cfg_f, params_f, shift, job, traces, pure=False)
-            for job in jobs
+            client.submit(run_chunk, cfg_f, params_f, work.shift, j, work.traces, pure=False)
+            for j in jobs
         ]
         for fut in as_completed(futs):
             yield fut.result()
@@ -143,16 +144,17 @@ def run_sweep(
     groups: dict[tuple[tuple[str, float], ...], list[int]] = {}
     for i, v in enumerate(variants):
         groups.setdefault(tuple(sorted(defects_of(v).items())), []).append(i)
-    jobs = []
+    jobs: list[Job] = []
     for idx in groups.values():
         share = max(1, round(plan.workers * len(idx) / len(variants)))
         for r in chunks(len(idx), share, plan.chunk):
             jobs.append([(idx[j], variants[idx[j]]) for j in r])
     t0 = time.perf_counter()
+    work = Work(cfg, params, shift, traces)
     if plan.dask is None:
-        it = _local(cfg, params, shift, jobs, traces, plan.workers)
+        it = _local(work, jobs, plan.workers)
     else:
-        it = _dask(cfg, params, shift, jobs, traces, plan.workers, plan.dask)
+        it = _dask(work, jobs, plan.workers, plan.dask)
     rows: list[dict[str, Any]] = []
     try:
         for got in it:
