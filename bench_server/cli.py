@@ -466,6 +466,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except SweepError as err:
         bar.close()
         print(f"bench-server: sweep: {err}", file=sys.stderr)
+        if err.rows:  # what finished is not lost
+            report.write_csv(err.rows, out / "results.csv")
+            print(f"bench-server: sweep: {len(err.rows)} finished variants in "
+                  f"{out / 'results.csv'}", file=sys.stderr)  # fmt: skip
         return 1
     bar.close()
     files = [report.write_csv(rows, out / "results.csv")]
@@ -489,6 +493,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         xs = [float(r[varied[0]]) for r in passed]
         summary[f"pass_{varied[0]}"] = [min(xs), max(xs)]
     report.write_summary(_finite(summary), out / "summary.json")
+    if info["interrupted"]:
+        print(
+            f"bench-server: sweep: interrupted after {len(rows)} of {len(variants)} variants; "
+            f"their results are in {out}",
+            file=sys.stderr,
+        )
+        return 130
     if args.json:
         _emit(summary, True)
     else:

@@ -18,9 +18,11 @@ import logging
 import math
 import multiprocessing as mp
 import os
+import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import as_completed as as_completed_local
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -38,7 +40,14 @@ MAX_CHUNK = 64
 
 
 class SweepError(RuntimeError):
-    """The sweep could not run (no cluster, a worker failed); the message says which."""
+    """The sweep could not run (no cluster, a worker failed); the message says which.
+
+    :param rows: the variants finished before the failure (variant order).
+    """
+
+    def __init__(self, message: str, rows: list[dict[str, Any]] | None = None) -> None:
+        super().__init__(message)
+        self.rows = rows or []
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,9 +83,18 @@ class Work:
     traces: frozenset[int]
 
 
+def _ignore_sigint() -> None:
+    # Ctrl-C is the parent's to handle: a worker interrupted while it holds the pool's queue
+    # could leave the pool stuck, and would print a traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _local(work: Work, jobs: list[Job], workers: int) -> Iterator[list[dict[str, Any]]]:
+    """Yield each chunk's rows as it completes; on Ctrl-C, the running chunks' rows too."""
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_ignore_sigint
+    ) as pool:
         w = work
         pending = {pool.submit(run_chunk, w.cfg, w.params, w.shift, j, w.traces) for j in jobs}
         try:
@@ -84,9 +102,12 @@ def _local(work: Work, jobs: list[Job], workers: int) -> Iterator[list[dict[str,
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     yield fut.result()
-        finally:
-            for fut in pending:
-                fut.cancel()
+        except KeyboardInterrupt:
+            running = {f for f in pending if not f.cancel()}  # the queued ones are dropped
+            for fut in as_completed_local(running):
+                if fut.exception() is None:
+                    yield fut.result()
+            raise
 
 
 def _dask(
@@ -135,6 +156,8 @@ def run_sweep(
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Run every variant; return the rows (variant order) and how it ran (timing, backend).
 
+    On Ctrl-C (KeyboardInterrupt) the finished variants are returned with
+    ``interrupted: true``.
     :param progress: called with the number of variants each finished chunk held.
     :raises SweepError: the cluster cannot be reached or a chunk failed.
     """
@@ -156,15 +179,21 @@ def run_sweep(
     else:
         it = _dask(work, jobs, plan.workers, plan.dask)
     rows: list[dict[str, Any]] = []
+    interrupted = False
     try:
         for got in it:
             rows.extend(got)
             if progress is not None:
                 progress(len(got))
-    except SweepError:
-        raise
+    except KeyboardInterrupt:  # Ctrl-C: the finished variants are kept, the rest cancelled
+        interrupted = True
+    except SweepError as err:
+        raise SweepError(str(err), sorted(rows, key=lambda r: int(r["variant"]))) from None
     except Exception as err:
-        raise SweepError(f"a sweep chunk failed: {type(err).__name__}: {err}") from err
+        raise SweepError(
+            f"a sweep chunk failed: {type(err).__name__}: {err}",
+            sorted(rows, key=lambda r: int(r["variant"])),
+        ) from err
     wall = time.perf_counter() - t0
     rows.sort(key=lambda r: int(r["variant"]))
     sim = sum(float(r["duration_s"]) for r in rows)
@@ -174,6 +203,8 @@ def run_sweep(
         "chunks": len(jobs),
         "chunk_size": max((len(j) for j in jobs), default=0),
         "variants": len(rows),
+        "requested": len(variants),
+        "interrupted": interrupted,
         "wall_s": wall,
         "variants_per_s": len(rows) / wall if wall > 0 else None,
         "simulated_s": sim,

@@ -138,3 +138,43 @@ def test_the_sweep_benchmark_compares_worker_counts() -> None:
         assert r["wall_s"] > 0
     assert res["runs"][0]["scaling"] == 1.0
     assert isinstance(res["goal_met"], bool)
+
+
+def test_ctrl_c_keeps_the_finished_variants(tmp_path: Path) -> None:
+    import os
+    import re
+    import signal
+    import time
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "bench_server", "sweep", "--param", "tau=150:549:1",
+         "--out", str(tmp_path), "--chunk", "4", "--workers", "2", "--progress",
+         "--no-figures"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+    )  # fmt: skip
+    assert p.stderr is not None
+
+    def done(text: bytes) -> int:  # the progress bar's count of finished variants
+        return max((int(m) for m in re.findall(rb"(\d+)/400", text)), default=0)
+
+    seen = b""
+    deadline = time.monotonic() + 120
+    while done(seen) < 8 and time.monotonic() < deadline:  # two chunks or more are done
+        chunk = p.stderr.read1(4096)  # type: ignore[attr-defined]
+        if not chunk:
+            break
+        seen += chunk
+    assert done(seen) >= 8, seen.decode(errors="replace")
+    os.killpg(p.pid, signal.SIGINT)  # Ctrl-C reaches the whole foreground group
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err.decode(errors="replace")
+    assert b"interrupted after" in err
+    assert b"Traceback" not in err
+    rows = read_csv(tmp_path / "results.csv")
+    assert 8 <= len(rows) < 400
+    assert len(rows) % 4 == 0  # whole chunks only
+    assert all(r["verdict"] in ("pass", "fail") and r["sync_time_ms"] for r in rows)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    assert summary["requested"] == 400
+    assert summary["variants"] == len(rows)
