@@ -431,8 +431,24 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 "--param",
                 f"{name} must be whole numbers (UDS record), got {bad[0]:g}",
             )
+    for lo, hi in (("sync_time_min_ms", "sync_time_max_ms"),):
+        bad_v = next(
+            (
+                v
+                for v in variants
+                if v.get(lo, overlap.PARAMS[lo][0]) > v.get(hi, overlap.PARAMS[hi][0])
+            ),
+            None,
+        )
+        if bad_v is not None:
+            raise ConfigError("command line", "--param", f"{lo} above {hi} in a variant: {bad_v}")
     frm, _, to = args.shift.partition("-")
     gears = params.train.gears
+    for g in (frm, to):
+        if g != "R" and not (g.isdigit() and 1 <= int(g) <= 9):
+            raise ConfigError(
+                "command line", "--shift", f"gear {g!r} has no gear byte in routine 0x0201 (1-9, R)"
+            )
     if frm not in gears or to not in gears:
         raise ConfigError(
             "command line", "--shift", f"unknown gear in {args.shift!r}; gears: {', '.join(gears)}"
@@ -441,15 +457,35 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     on = set(gears[to].elements) - set(gears[frm].elements)
     if len(off) != 1 or len(on) != 1:
         raise ConfigError("command line", "--shift", f"{args.shift} is not a single-swap shift")
-    if args.workers < 1:
-        raise ConfigError("command line", "--workers", f"must be >= 1, got {args.workers}")
+    if not 1 <= args.workers <= 256:
+        raise ConfigError("command line", "--workers", f"must be 1..256, got {args.workers}")
+    if args.dask is not None and args.dask != "local":
+        from urllib.parse import urlparse
+
+        u = urlparse(args.dask)
+        try:
+            port = u.port
+        except ValueError:
+            port = None
+        if u.scheme not in ("tcp", "tls") or not u.hostname or port is None:
+            raise ConfigError(
+                "command line",
+                "--dask",
+                f"'local' or a scheduler address tcp://HOST:PORT, got {args.dask!r}",
+            )
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError("command line", "--chunk", f"must be >= 1, got {args.chunk}")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".bench-server-write-test"  # fail now, not after the sweep
+        probe.write_text("")
+        probe.unlink()
+        for name in ("results.csv", "summary.json", "sweep.png", "traces.png"):
+            if (out / name).is_dir():
+                raise IsADirectoryError(f"{out / name} is a directory")
     except OSError as err:
-        raise ConfigError("command line", "--out", f"cannot create {out}: {err}") from err
+        raise ConfigError("command line", "--out", f"cannot write into {out}: {err}") from err
     # load the compiled kernel once here: forked workers inherit it
     warm = BatchBench(params, 1)
     warm.step_all([PlantInputs((0.0,) * len(params.elements))])

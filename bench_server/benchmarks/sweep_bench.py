@@ -47,8 +47,10 @@ def run(
     BatchBench(params, 1).step_all([PlantInputs((0.0,) * len(params.elements))])  # warm
     vs = grid(variants)
     runs = []
+    sim = 0.0
     for w in workers:
         rows, info = run_sweep(cfg, params, Shift(), vs, Plan(workers=w, dask=dask))
+        sim = info["simulated_s"] / max(1, len(rows))
         runs.append({
             **{k: info[k] for k in ("workers", "backend", "chunks", "chunk_size", "wall_s",
                                     "variants_per_s", "real_time_factor")},
@@ -61,7 +63,7 @@ def run(
     last = runs[-1]
     return {
         "variants": variants,
-        "simulated_s_per_variant": 3.0,
+        "simulated_s_per_variant": sim,
         "cpu_count": os.cpu_count(),
         "goal_s": goal_s,
         "goal_met": last["wall_s"] <= goal_s * variants / 1000,

@@ -86,6 +86,7 @@ class Tcu:
     _valves: tuple[float, ...] = ()
     _commanded_gear: str | None = None
     _engaged: tuple[tuple[int, str, float], ...] = ()
+    _stale_timers: bool = False
 
     def __post_init__(self) -> None:
         """Take the identification from the parameters (UDS 0x2E may rewrite it)."""
@@ -110,7 +111,7 @@ class Tcu:
             if self.command is not None and not self.timed_out
             else (0.0,) * len(self.p.elements)
         )
-        if not self.overrides:
+        if not self.overrides and len(base) == len(self.p.elements):
             return base
         return tuple(self.overrides.get(n, v) for n, v in zip(self.p.elements, base, strict=True))
 
@@ -128,9 +129,11 @@ class Tcu:
             self.dtcs.report(Dtc.COMMAND_TIMEOUT, self.timed_out)
         cmd = self.commanded_bar()
         if cmd != self._cmd_key:
+            p = self.p
+            if len(cmd) != len(p.elements):
+                raise ValueError(f"{len(cmd)} pressure commands for {len(p.elements)} elements")
             self._cmd_key = cmd
             self._valves = tuple(self.current_ma(v) for v in cmd)
-            p = self.p
             applied = {
                 n for n, v in zip(p.elements, cmd, strict=True) if v >= p.engage_pressure_bar
             }
@@ -142,9 +145,7 @@ class Tcu:
                 for k, (n, v) in enumerate(zip(p.elements, cmd, strict=True))
                 if n in applied
             )
-            for n in p.elements:  # only commanded elements can be out of range
-                if n not in applied:
-                    self._pressure_bad_since.pop(n, None)
+            self._stale_timers = True  # elements no longer commanded: cleared at diagnosis
         if plant is not None:
             self.last_plant = plant
             self._diagnose(t_s, cmd, plant)
@@ -198,6 +199,11 @@ class Tcu:
         any_bad = False
         meas = out.pressures_bar
         tol, bad_since = p.pressure_tolerance_bar, self._pressure_bad_since
+        if self._stale_timers:  # only commanded elements can be out of range
+            self._stale_timers = False
+            engaged = {n for _, n, _ in self._engaged}
+            for n in [n for n in bad_since if n not in engaged]:
+                del bad_since[n]
         for k, name, c in self._engaged:  # the elements commanded at or above engage
             if abs(meas[k] - c) > tol:
                 since = bad_since.setdefault(name, t_s)

@@ -100,26 +100,39 @@ def run_chunk(
     active = list(range(n))
     k = 0
     rows: dict[int, dict[str, Any]] = {}
+
+    def finish(b: int, error: str = "") -> None:
+        p = procs[b]
+        if error:  # this variant failed (e.g. its plant diverged); the others go on
+            p.error = error
+        rows[b] = {**p.result(servers[b], variants[b][0]), **defects}
+        if p.keep_trace:
+            rows[b]["trace"] = p.trace
+
     while active:
+        ok = []
         for b in active:
-            procs[b].before_cycle(servers[b])
-            servers[b].control()
+            try:
+                procs[b].before_cycle(servers[b])
+                servers[b].control()
+                ok.append(b)
+            except Exception as err:
+                finish(b, f"{type(err).__name__}: {err}")
         # finished variants keep stepping with their last inputs (their rows are not read)
         outs = batch.step_all([s.inputs for s in servers])
-        still = []
-        for b in active:
-            s = servers[b]
-            s.plant_done(outs[b], k)
-            s.finish(k)
-            p = procs[b]
-            p.after_cycle(s)
+        active = []
+        for b in ok:
+            s, p = servers[b], procs[b]
+            try:
+                s.plant_done(outs[b], k)
+                s.finish(k)
+                p.after_cycle(s)
+            except Exception as err:
+                finish(b, f"{type(err).__name__}: {err}")
+                continue
             if p.done(s):
-                idx = variants[b][0]
-                rows[b] = {**p.result(s, idx), **defects}
-                if p.keep_trace:
-                    rows[b]["trace"] = p.trace
+                finish(b)
             else:
-                still.append(b)
-        active = still
+                active.append(b)
         k += 1
     return [rows[b] for b in range(n)]

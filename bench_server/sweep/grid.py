@@ -50,7 +50,10 @@ def parse_values(spec: str, option: str) -> tuple[float, ...]:
             raise GridError(f"--param {option}: step must be > 0, got {step:g}")
         if stop < start:
             raise GridError(f"--param {option}: stop {stop:g} is below start {start:g}")
-        n = math.floor((stop - start) / step + 1e-9) + 1
+        span = (stop - start) / step
+        if not math.isfinite(span) or span >= MAX_VARIANTS:
+            raise GridError(f"--param {option}: more than {MAX_VARIANTS} values")
+        n = math.floor(span + 1e-9) + 1
         if n > MAX_VARIANTS:
             raise GridError(f"--param {option}: {n} values (at most {MAX_VARIANTS})")
         # computed from the index, not accumulated: 150 + 25 * 10 is 400, not 399.99999

@@ -6,20 +6,26 @@ clock of the cycle and without sockets: UDS requests go to the TCU's UDS server 
 PLC's commands are written into its inputs, the output torque is read from the cycle's plant
 outputs.
 
-Per variant (``duration_s`` simulated in all):
+Per variant (at least ``duration_s`` simulated, more if the steps need it, at most
+``timeout_s``):
 
-1. t = 0: the bench in its ``[start]`` state; output speed and input torque set points of the
-   variant, the from-gear at ``hold_bar`` (the automation's gear command);
-2. ``settle_s`` later: the output torque before the shift; UDS 10 03, 27 01/02 (key = seed
-   XOR key mask), 31 01 0201 (from, to, tau);
-3. every cycle until the routine's final answer: the output torque's minimum and maximum, the
+1. t = 0: the bench in its ``[start]`` state; the automation's init: power, pump, guard,
+   drives enabled, the variant's output speed and input torque set points, the from-gear at
+   ``hold_bar``; a heartbeat every 100 ms from then on (as the automation's thread);
+2. once the PLC is RUNNING and the output speed within 2 rad/s of its set point (the init's
+   ``speed_tolerance_rad_s``), ``settle_s`` of settling;
+3. the output torque before the shift; UDS 10 03, 27 01/02 (key = seed XOR key mask),
+   31 01 0201 (from, to, tau);
+4. every cycle until the routine's final answer: the output torque's minimum and maximum, the
    friction work of C1 and C2;
-4. the final answer: status and synchronisation time; UDS 10 01 (the TCU takes its elements
-   back) and the to-gear at ``hold_bar``; on to ``duration_s``.
+5. the final answer: status and synchronisation time; UDS 10 01 (the TCU takes its elements
+   back) and the to-gear at ``hold_bar``; ``after_s`` (0.5 s, the automation's wait).
 
 Verdicts (as the plan's ``[overlap_upshift]``): synchronised; synchronisation time within
 [``sync_time_min_ms``, ``sync_time_max_ms``]; dip = before - min <= ``max_torque_dip_nm``;
-peak = max - before <= ``max_torque_peak_nm``.  The automation samples the torque over
+peak = max - before <= ``max_torque_peak_nm``; and the PLC RUNNING without a fault when the
+routine starts and at the end (the automation's init checks the mode; a trip during the
+shift is a failed test).  The automation samples the torque over
 Modbus every ~5 ms, this procedure every cycle: near a limit its dip and peak can be a little
 larger than the automation's.
 """
@@ -41,6 +47,7 @@ PARAMS: dict[str, tuple[float, float, float]] = {
     "hold_bar": (12.0, 0.0, 16.0),
     "settle_s": (1.0, 0.05, 30.0),
     "duration_s": (3.0, 0.1, 120.0),
+    "timeout_s": (10.0, 0.5, 600.0),
     "sync_time_min_ms": (100.0, 0.0, 65535.0),
     "sync_time_max_ms": (700.0, 0.0, 65535.0),
     "max_torque_dip_nm": (250.0, 0.0, 1e5),
@@ -49,6 +56,8 @@ PARAMS: dict[str, tuple[float, float, float]] = {
 ALIASES = {"tau": "tau_ms", "input_torque": "input_torque_nm", "speed": "output_speed_rad_s"}
 #: parameters that must be whole numbers (they travel as integers in the UDS record)
 INTEGER = frozenset({"tau_ms"})
+#: the automation's init speed tolerance, its wait after the shift and its heartbeat period
+AT_SPEED_RAD_S, AFTER_S, BEAT_S = 2.0, 0.5, 0.1
 #: range of a UUT defect factor parameter ``<kind>.<element>`` (1.0 = the good element)
 DEFECT_FACTOR = (0.05, 10.0)
 
@@ -74,8 +83,8 @@ def defects_of(variant: dict[str, float]) -> dict[str, float]:
 COLUMNS = (
     "variant", *PARAMS, "status", "synchronised", "sync_time_ms", "torque_before_nm",
     "torque_dip_nm", "torque_peak_nm", "energy_c1_j", "energy_c2_j", "plc_mode", "fault_code",
-    "pass_synchronised", "pass_sync_time", "pass_torque_dip", "pass_torque_peak", "verdict",
-    "error",
+    "shift_start_s", "simulated_s", "pass_synchronised", "pass_sync_time", "pass_torque_dip",
+    "pass_torque_peak", "pass_plc_running", "verdict", "error",
 )  # fmt: skip
 
 
@@ -93,7 +102,7 @@ class OverlapUpshift:
     to_gear: str = "4"
     key_mask: int = 0x5A3C96E1
     keep_trace: bool = False
-    phase: str = "settle"  # settle -> shift -> after
+    phase: str = "start"  # start -> settle -> shift -> after -> done
     before_nm: float = 0.0
     t_min_nm: float = float("inf")
     t_max_nm: float = float("-inf")
@@ -102,9 +111,12 @@ class OverlapUpshift:
     status: int | None = None
     sync_ms: int | None = None
     error: str = ""
+    t_phase_s: float = 0.0  # when the present phase began
     t_shift_s: float = 0.0
+    plc_ok_at_shift: bool = False
     trace: list[tuple[float, ...]] = field(default_factory=list)
     _c: tuple[int, int] = (0, 0)
+    _beat_s: float = 0.0
 
     @classmethod
     def with_defaults(cls, given: dict[str, float], **kw: Any) -> OverlapUpshift:
@@ -114,8 +126,11 @@ class OverlapUpshift:
     def begin(self, s: BenchServer) -> None:
         """Step 1 (before the first cycle)."""
         v = self.values
-        s.plc_in.output_speed_set_rad_s = v["output_speed_rad_s"]
-        s.plc_in.input_torque_set_nm = v["input_torque_nm"]
+        c = s.plc_in
+        c.power_on = c.pump_on = c.guard_closed = c.drives_enable = True
+        c.estop = c.reset = False
+        c.output_speed_set_rad_s = v["output_speed_rad_s"]
+        c.input_torque_set_nm = v["input_torque_nm"]
         self._gear(s, self.from_gear)
         gears = s.tcu.p.gears
         off = set(gears[self.from_gear]) - set(gears[self.to_gear])
@@ -143,33 +158,62 @@ class OverlapUpshift:
             return None
         return r
 
+    def _enter(self, phase: str, t: float) -> None:
+        self.phase, self.t_phase_s = phase, t
+
+    def _at_speed(self, s: BenchServer) -> bool:
+        from bench_server.plc.program import Mode
+
+        if s.plc.mode != Mode.RUNNING:
+            return False
+        target = self.values["output_speed_rad_s"]
+        if s.last is None:  # t = 0: the plant was reset rolling at the [start] speed
+            return abs(s.inputs.output_speed_set_rad_s - target) < AT_SPEED_RAD_S
+        return abs(s.last.w_out_rad_s - target) < AT_SPEED_RAD_S
+
     def before_cycle(self, s: BenchServer) -> None:
-        """Step 2 at the end of the settling time."""
-        if self.phase != "settle" or s.t_s < self.values["settle_s"] - 1e-9:
-            return
-        self.phase = "shift"
+        """Run steps 1-3 and 5: heartbeat, waiting for speed, settling, the shift, after it."""
+        t = s.t_s
+        if t - self._beat_s >= BEAT_S - 1e-9:
+            self._beat_s = t
+            s.plc_in.heartbeat = (s.plc_in.heartbeat + 1) & 0xFFFF
+        if self.phase == "start" and self._at_speed(s):
+            self._enter("settle", t)
+        if self.phase == "settle" and t - self.t_phase_s >= self.values["settle_s"] - 1e-9:
+            self._shift(s)
+        if self.phase == "after" and t - self.t_phase_s >= AFTER_S - 1e-9:
+            self._enter("done", t)
+
+    def _plc_ok(self, s: BenchServer) -> bool:
+        from bench_server.plc.program import Fault, Mode
+
+        return s.plc.mode == Mode.RUNNING and s.plc.fault == Fault.NONE
+
+    def _shift(self, s: BenchServer) -> None:
+        self._enter("shift", s.t_s)
         self.t_shift_s = s.t_s
+        self.plc_ok_at_shift = self._plc_ok(s)
         self.before_nm = s.last.t_out_nm if s.last is not None else 0.0
         self.t_min_nm = self.t_max_nm = self.before_nm
         s.uds_replies.clear()
         if self._ask(s, b"\x10\x03") is None:
-            return self._abort()
+            return self._abort(s)
         seed = self._ask(s, b"\x27\x01")
         if seed is None or len(seed) < 6:
-            return self._abort()
+            return self._abort(s)
         key = int.from_bytes(seed[2:6], "big") ^ self.key_mask
         if self._ask(s, b"\x27\x02" + key.to_bytes(4, "big")) is None:
-            return self._abort()
+            return self._abort(s)
         opts = bytes((gear_code(self.from_gear), gear_code(self.to_gear)))
         opts += int(self.values["tau_ms"]).to_bytes(2, "big")
         r = self._ask(s, b"\x31\x01\x02\x01" + opts)
         if r is None:
-            return self._abort()
+            return self._abort(s)
         if r[0] == 0x71:  # answered at once
             self._final(s, r)
 
-    def _abort(self) -> None:
-        self.phase = "after"
+    def _abort(self, s: BenchServer) -> None:
+        self._enter("done", s.t_s)
 
     def _final(self, s: BenchServer, r: bytes) -> None:
         if len(r) >= 9:
@@ -179,10 +223,10 @@ class OverlapUpshift:
             self.error = f"short routine result {r.hex()}"
         self._ask(s, b"\x10\x01")
         self._gear(s, self.to_gear)
-        self.phase = "after"
+        self._enter("after", s.t_s)
 
     def after_cycle(self, s: BenchServer) -> None:
-        """Step 3: after each cycle's plant step."""
+        """Step 4: after each cycle's plant step."""
         out = s.last
         if out is None or self.phase != "shift":
             return
@@ -205,23 +249,29 @@ class OverlapUpshift:
                 return
             if r[0] == 0x7F and r[2] != 0x78:
                 self.error = f"NRC 0x{r[2]:02X} to the routine"
-                self._abort()
+                self._abort(s)
                 return
 
     def done(self, s: BenchServer) -> bool:
-        """Whether the simulated time is over."""
-        return s.t_s >= self.values["duration_s"] - 1e-9
+        """Tell whether the variant is over.
+
+        Over: its steps done and ``duration_s`` simulated, or ``timeout_s`` reached.
+        """
+        t = s.t_s + 1e-9
+        if self.phase == "done":
+            return t >= self.values["duration_s"]
+        return t >= self.values["timeout_s"]
 
     def result(self, s: BenchServer, index: int) -> dict[str, Any]:
         """Return the variant's row (:data:`COLUMNS`)."""
         v = self.values
-        if self.phase == "shift" and not self.error:
-            self.error = "routine still running at the end of duration_s"
-        if self.phase == "settle":
-            self.error = "the routine did not start: settle_s >= duration_s"
+        if self.phase != "done" and not self.error:
+            waiting = {"start": "for the output speed", "settle": "while settling",
+                       "shift": "in the routine", "after": "after the shift"}  # fmt: skip
+            self.error = f"timed out {waiting[self.phase]} (timeout_s {v['timeout_s']:g})"
         synced = self.status == 0
         sync = float(self.sync_ms) if synced and self.sync_ms is not None else None
-        measured = self.phase != "settle" and self.t_min_nm != float("inf")
+        measured = self.t_min_nm != float("inf")
         dip = self.before_nm - self.t_min_nm if measured else None
         peak = self.t_max_nm - self.before_nm if measured else None
         checks = {
@@ -230,6 +280,7 @@ class OverlapUpshift:
             and v["sync_time_min_ms"] <= sync <= v["sync_time_max_ms"],
             "pass_torque_dip": dip is not None and dip <= v["max_torque_dip_nm"],
             "pass_torque_peak": peak is not None and peak <= v["max_torque_peak_nm"],
+            "pass_plc_running": self.plc_ok_at_shift and self._plc_ok(s),
         }
         return {
             "variant": index,
@@ -244,6 +295,8 @@ class OverlapUpshift:
             "energy_c2_j": self.e_c2_j,
             "plc_mode": int(s.plc.mode),
             "fault_code": int(s.plc.fault),
+            "shift_start_s": round(self.t_shift_s, 9) if self.phase != "start" else None,
+            "simulated_s": round(s.t_s, 9),
             **checks,
             "verdict": "pass" if all(checks.values()) and not self.error else "fail",
             "error": self.error,

@@ -30,7 +30,7 @@ from bench_server.sweep.batch import Shift, run_chunk
 from bench_server.sweep.overlap import defects_of
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Iterator
+    from collections.abc import Callable, Generator
 
     from bench_server.config.schema import BenchConfig
     from bench_server.plant.bench import BenchParams
@@ -89,7 +89,7 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _local(work: Work, jobs: list[Job], workers: int) -> Iterator[list[dict[str, Any]]]:
+def _local(work: Work, jobs: list[Job], workers: int) -> Generator[list[dict[str, Any]]]:
     """Yield each chunk's rows as it completes; on Ctrl-C, the running chunks' rows too."""
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     with ProcessPoolExecutor(
@@ -97,22 +97,30 @@ def _local(work: Work, jobs: list[Job], workers: int) -> Iterator[list[dict[str,
     ) as pool:
         w = work
         pending = {pool.submit(run_chunk, w.cfg, w.params, w.shift, j, w.traces) for j in jobs}
+        failed: BaseException | None = None
         try:
-            while pending:
+            while pending and failed is None:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    yield fut.result()
+                    err = fut.exception()
+                    if err is None:
+                        yield fut.result()
+                    elif failed is None:
+                        failed = err
         except KeyboardInterrupt:
-            running = {f for f in pending if not f.cancel()}  # the queued ones are dropped
-            for fut in as_completed_local(running):
-                if fut.exception() is None:
-                    yield fut.result()
-            raise
+            failed = KeyboardInterrupt()
+        finally:  # queued chunks are dropped; whatever is still running is waited for
+            running = {f for f in pending if not f.cancel()}
+        for fut in as_completed_local(running):
+            if fut.exception() is None:
+                yield fut.result()
+        if failed is not None:
+            raise failed
 
 
 def _dask(
     work: Work, jobs: list[Job], workers: int, address: str
-) -> Iterator[list[dict[str, Any]]]:
+) -> Generator[list[dict[str, Any]]]:
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError as err:  # pragma: no cover - distributed is a pinned dependency
@@ -137,8 +145,25 @@ def _dask(
             client.submit(run_chunk, cfg_f, params_f, work.shift, j, work.traces, pure=False)
             for j in jobs
         ]
-        for fut in as_completed(futs):
-            yield fut.result()
+        failed: BaseException | None = None
+        seen: set[Any] = set()
+        try:
+            for fut in as_completed(futs):
+                seen.add(fut)
+                if fut.status == "finished":
+                    yield fut.result()
+                else:
+                    failed = fut.exception() or SweepError(f"a chunk ended {fut.status}")
+                    break
+        except KeyboardInterrupt:
+            failed = KeyboardInterrupt()
+        rest = [f for f in futs if f not in seen]
+        client.cancel([f for f in rest if not f.done()])
+        for fut in rest:  # finished but not collected yet
+            if fut.status == "finished":
+                yield fut.result()
+        if failed is not None:
+            raise failed
     finally:
         client.close()
         if cluster is not None:
@@ -175,7 +200,7 @@ def run_sweep(
     t0 = time.perf_counter()
     work = Work(cfg, params, shift, traces)
     if plan.dask is None:
-        it = _local(work, jobs, plan.workers)
+        it = _local(work, jobs, min(plan.workers, len(jobs)))
     else:
         it = _dask(work, jobs, plan.workers, plan.dask)
     rows: list[dict[str, Any]] = []
@@ -187,6 +212,7 @@ def run_sweep(
                 progress(len(got))
     except KeyboardInterrupt:  # Ctrl-C: the finished variants are kept, the rest cancelled
         interrupted = True
+        it.close()  # (if it came outside the backend: cancel the queued chunks now)
     except SweepError as err:
         raise SweepError(str(err), sorted(rows, key=lambda r: int(r["variant"]))) from None
     except Exception as err:
@@ -196,7 +222,7 @@ def run_sweep(
         ) from err
     wall = time.perf_counter() - t0
     rows.sort(key=lambda r: int(r["variant"]))
-    sim = sum(float(r["duration_s"]) for r in rows)
+    sim = sum(float(r["simulated_s"]) for r in rows)
     return rows, {
         "backend": "processes" if plan.dask is None else f"dask {plan.dask}",
         "workers": plan.workers,

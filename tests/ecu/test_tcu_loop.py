@@ -5,11 +5,13 @@ from __future__ import annotations
 import struct
 from typing import TYPE_CHECKING
 
+import pytest
+
 from bench_server.ecu.dtc import CONFIRMED, TEST_FAILED, Dtc
 from bench_server.ecu.tcu import Tcu, TcuCommand
 from bench_server.ecu.uds.server import UdsServer
 from bench_server.plant.kernel import FastBench
-from bench_server.plant.ports import PlantInputs
+from bench_server.plant.ports import PlantInputs, PlantOutputs
 from tests.ecu.conftest import unlock
 
 if TYPE_CHECKING:
@@ -134,3 +136,34 @@ def test_plateau_routine_measures_the_return_spring(bench_params: BenchParams, t
     assert uds.request(b"\x31\x03\x02\x02", loop.t)[0][:4] == b"\x71\x03\x02\x02"
     assert uds.request(b"\x31\x01\x02\x02\x09", loop.t) == [b"\x7f\x31\x31"]
     assert uds.request(b"\x31\x01\x02\x02", loop.t) == [b"\x7f\x31\x13"]
+
+
+def _outputs(pressures: tuple[float, ...]) -> PlantOutputs:
+    n = len(pressures)
+    return PlantOutputs(0.0, (0.0,) * 8, 231.5, 100.0, 0.0, 0.0, pressures, ("S3",) * n,
+                        (0.0,) * n, (0.0,) * n, 0.0, 0.0)  # fmt: skip
+
+
+def test_a_pressure_fault_timer_runs_only_while_diagnosed(tcu: Tcu) -> None:
+    """The timer of an element out of range survives command changes without a diagnosis
+    (no plant values) in between, and restarts once a diagnosis saw it uncommanded."""
+    third, fourth = gear_command(tcu, "3"), gear_command(tcu, "4")
+    low = _outputs(tuple(0.0 if n == "K81" else 12.0 for n in tcu.p.elements))  # K81 stays low
+    fault = tcu.p.fault_time_s
+    tcu.step(0.0, third, low)  # K81 (3rd only) bad from t = 0
+    tcu.step(0.1, fourth, None)  # K81 not commanded, but not diagnosed either
+    tcu.step(0.2, third, None)
+    tcu.step(fault, third, low)  # still the timer of t = 0: confirmed now
+    assert tcu.dtcs.status[Dtc.PRESSURE_OUT_OF_RANGE] & TEST_FAILED
+    tcu.dtcs.clear()
+    tcu.step(fault + 0.1, fourth, low)  # diagnosed without K81: its timer is gone
+    tcu.step(fault + 0.2, third, low)
+    tcu.step(fault + 0.3, third, low)
+    assert not tcu.dtcs.status[Dtc.PRESSURE_OUT_OF_RANGE] & TEST_FAILED
+
+
+def test_a_command_of_the_wrong_length_is_refused_every_time(tcu: Tcu) -> None:
+    short = TcuCommand((12.0, 12.0))
+    for k in range(3):
+        with pytest.raises(ValueError, match=r"2 pressure commands for 6 elements|zip"):
+            tcu.step(0.001 * k, short if k == 0 else None, None)

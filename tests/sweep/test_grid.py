@@ -57,7 +57,8 @@ def test_no_param_is_one_variant_of_defaults() -> None:
         ("tau=nan", "not finite"),
         ("tau=1,1", "repeated"),
         ("tau=-5", "outside [0, 5000]"),
-        ("tau=0:1e9:1", "values (at most"),
+        ("tau=0:1e9:1", "more than 1000000 values"),
+        ("tau=0:1e308:1e-308", "more than 1000000 values"),
     ],
 )
 def test_bad_options_name_the_option_and_why(option: str, says: str) -> None:

@@ -99,24 +99,50 @@ def test_a_wrong_security_key_is_an_error_not_a_verdict(bench: tuple[Any, Any]) 
     assert r["verdict"] == "fail"
 
 
-def test_a_routine_that_cannot_finish_in_time_says_so(bench: tuple[Any, Any]) -> None:
+def test_timeouts_name_the_step_that_did_not_finish(bench: tuple[Any, Any]) -> None:
     cfg, params = bench
-    (r,) = run_chunk(cfg, params, Shift(), [(0, {"tau_ms": 250.0, "duration_s": 1.2})])
-    assert r["error"] == "routine still running at the end of duration_s"
-    assert r["verdict"] == "fail"
-
-
-def test_no_start_and_a_gear_not_engaged_are_errors(bench: tuple[Any, Any]) -> None:
-    cfg, params = bench
-    late, dry = run_chunk(
+    rows = run_chunk(
         cfg, params, Shift(),
-        [(0, {"settle_s": 2.0, "duration_s": 1.0}), (1, {"hold_bar": 0.0, "duration_s": 1.5})],
+        [(0, {"timeout_s": 1.2}), (1, {"settle_s": 2.0, "timeout_s": 1.5}),
+         (2, {"hold_bar": 0.0, "duration_s": 1.5})],
     )  # fmt: skip
-    assert late["error"] == "the routine did not start: settle_s >= duration_s"
-    assert late["torque_dip_nm"] is None
-    assert late["verdict"] == "fail"
+    routine, settle, dry = rows
+    assert routine["error"] == "timed out in the routine (timeout_s 1.2)"
+    assert routine["simulated_s"] == pytest.approx(1.2)
+    assert settle["error"] == "timed out while settling (timeout_s 1.5)"
+    assert settle["torque_dip_nm"] is None
     assert dry["error"] == "NRC 0x22 to service 0x31"  # conditionsNotCorrect: not in gear 3
-    assert dry["verdict"] == "fail"
+    assert all(r["verdict"] == "fail" for r in rows)
+
+
+def test_the_shift_waits_for_the_speed_and_a_plc_trip_fails(bench: tuple[Any, Any]) -> None:
+    cfg, params = bench
+    base, fast, trip, short = run_chunk(
+        cfg, params, Shift(),
+        [(0, {}), (1, {"output_speed_rad_s": 200.0}), (2, {"output_speed_rad_s": 300.0}),
+         (3, {"duration_s": 1.5})],
+    )  # fmt: skip
+    assert base["shift_start_s"] == pytest.approx(1.0)  # at speed from the start
+    # at speed = within 2 rad/s of 200, ramping from 100 at 200 rad/s^2: 0.49 s, then settle 1 s
+    assert fast["shift_start_s"] > 1.0 + (100.0 - 2.0) / 200.0
+    assert fast["verdict"] == "pass"
+    # duration_s is a minimum: settle 1 s + routine ~0.53 s + 0.5 s after the shift
+    assert short["simulated_s"] > 2.0
+    assert short["verdict"] == "pass"
+    # 300 rad/s out in 3rd: ~694 rad/s in, and the shift's flare passes the 700 rad/s limit
+    assert trip["fault_code"] == 2  # OVERSPEED_IN
+    assert trip["pass_plc_running"] is False
+    assert trip["verdict"] == "fail"
+
+
+def test_the_tester_beats_the_heartbeat_and_enables_the_drives(tmp_path: Path) -> None:
+    cfg_file = tmp_path / "strict.toml"
+    cfg_file.write_text('[plc]\nheartbeat_arm = "always"\n[start]\ndrives_enabled = false\n')
+    cfg = load_config(str(cfg_file))
+    (r,) = run_chunk(cfg, load_bench_params(cfg, str(cfg_file)), Shift(), [(0, {})])
+    assert r["fault_code"] == 0  # no HEARTBEAT fault: the watchdog saw the beats
+    assert r["torque_before_nm"] > 100.0  # the drives run: 50 N*m in 3rd
+    assert r["verdict"] == "pass"
 
 
 def test_a_uut_defect_of_the_config_is_swept_too(bench: tuple[Any, Any], tmp_path: Path) -> None:

@@ -105,21 +105,90 @@ def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
         ),
         (["--param", "sleep=1"], "unknown parameter 'sleep'"),
         (["--param", "tau=250.5"], "tau_ms must be whole numbers"),
+        (["--param", "tau=0:1e308:1e-308"], "more than 1000000 values"),
         (["--param", "slow_fill.K99=2"], "unknown parameter 'slow_fill.K99'"),
         (["--param", "speed_sensor_dropout.K27=1"], "unknown parameter"),
         (["--param", "slow_fill.K27=0"], "0 outside [0.05, 10]"),
+        (["--param", "sync_time_min_ms=800"], "sync_time_min_ms above sync_time_max_ms"),
         (["--shift", "3-6"], "--shift: 3-6 is not a single-swap shift"),
-        (["--shift", "3-11"], "--shift: unknown gear"),
-        (["--workers", "0"], "--workers: must be >= 1"),
+        (["--shift", "3-11"], "--shift: gear '11' has no gear byte"),
+        (["--workers", "0"], "--workers: must be 1..256"),
+        (["--workers", "1000"], "--workers: must be 1..256"),
+        (["--dask", "foo"], "--dask: 'local' or a scheduler address"),
+        (["--dask", "tcp://:"], "--dask: 'local' or a scheduler address"),
         (["--config", "/nonexistent/bench.toml"], "/nonexistent/bench.toml"),
     ],
 )
-def test_bad_input_exits_2_naming_the_option(tmp_path: Path, args: list[str], says: str) -> None:
-    p = sweep(*args, "--out", str(tmp_path), timeout=60)
-    assert p.returncode == 2, p.stderr
-    assert says in p.stderr
-    assert "Traceback" not in p.stderr
+def test_bad_input_exits_2_naming_the_option(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], says: str
+) -> None:
+    from bench_server.cli import main
+
+    assert main(["sweep", *args, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert says in err
     assert not (tmp_path / "results.csv").exists()
+
+
+def test_an_output_folder_that_cannot_take_the_results_is_refused_first(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from bench_server.cli import main
+
+    (tmp_path / "results.csv").mkdir()
+    assert main(["sweep", "--param", "tau=250", "--out", str(tmp_path)]) == 2
+    assert "--out: cannot write into" in capsys.readouterr().err
+
+
+def _flaky_chunk(cfg: Any, params: Any, shift: Any, job: Any, traces: Any) -> Any:
+    from bench_server.sweep.batch import run_chunk
+
+    if any(v.get("tau_ms") == 300.0 for _, v in job):
+        raise RuntimeError("worker lost")
+    return run_chunk(cfg, params, shift, job, traces)
+
+
+def test_a_failing_chunk_keeps_the_other_chunks_rows(monkeypatch: pytest.MonkeyPatch) -> None:
+    from bench_server.config.loader import load_config
+    from bench_server.config.plant import load_bench_params
+    from bench_server.sweep import run as run_mod
+    from bench_server.sweep.batch import Shift
+
+    monkeypatch.setattr(run_mod, "run_chunk", _flaky_chunk)  # forked workers inherit it
+    cfg = load_config(None)
+    params = load_bench_params(cfg, None)
+    vs = [{"tau_ms": t, "duration_s": 1.0} for t in (100.0, 200.0, 300.0, 400.0)]
+    with pytest.raises(run_mod.SweepError, match="worker lost") as err:
+        run_mod.run_sweep(cfg, params, Shift(), vs, run_mod.Plan(workers=2, chunk=1))
+    kept = [r["tau_ms"] for r in err.value.rows]
+    # the chunks done before the failure are kept (400 too if it had started: queued ones
+    # are cancelled, running ones collected)
+    assert kept[:2] == [100.0, 200.0]
+    assert kept in ([100.0, 200.0], [100.0, 200.0, 400.0])
+    assert all(r["error"] == "" for r in err.value.rows)
+
+
+def test_a_failing_variant_keeps_its_chunk(monkeypatch: pytest.MonkeyPatch) -> None:
+    from bench_server.config.loader import load_config
+    from bench_server.config.plant import load_bench_params
+    from bench_server.sweep.batch import Shift, run_chunk
+    from bench_server.sweep.overlap import OverlapUpshift
+
+    real = OverlapUpshift.after_cycle
+
+    def diverge(self: OverlapUpshift, s: Any) -> None:
+        if self.values["tau_ms"] == 200.0 and s.t_s > 0.5:
+            raise FloatingPointError("plant state not finite")
+        real(self, s)
+
+    monkeypatch.setattr(OverlapUpshift, "after_cycle", diverge)
+    cfg = load_config(None)
+    rows = run_chunk(cfg, load_bench_params(cfg, None), Shift(),
+                     [(i, {"tau_ms": t}) for i, t in enumerate((100.0, 200.0, 300.0))])  # fmt: skip
+    assert rows[1]["error"] == "FloatingPointError: plant state not finite"
+    assert rows[1]["verdict"] == "fail"
+    assert [rows[0]["error"], rows[2]["error"]] == ["", ""]
+    assert rows[0]["verdict"] == rows[2]["verdict"] == "pass"
 
 
 def test_the_sweep_benchmark_compares_worker_counts() -> None:
