@@ -46,6 +46,19 @@ def _slips(q: NDArray[F64], g: NDArray[F64], y: NDArray[F64]) -> None:
             y[b, k] = acc
 
 
+@njit(cache=True)
+def _kinetic(q: NDArray[F64], m: NDArray[F64], e: NDArray[F64]) -> None:
+    """``e[b] = q[b] m q[b] / 2`` summed in a fixed order (independent of the batch size)."""
+    for b in range(q.shape[0]):
+        acc = 0.0
+        for i in range(m.shape[0]):
+            row = 0.0
+            for j in range(m.shape[1]):
+                row += m[i, j] * q[b, j]
+            acc += q[b, i] * row
+        e[b] = 0.5 * acc
+
+
 @njit(cache=True, inline="always")
 def _interp(xs: NDArray[F64], ys: NDArray[F64], n: int, x: float) -> float:
     if x <= xs[0]:
@@ -451,6 +464,7 @@ class BatchBench:
         self.dyn = np.zeros((n, 5))
         self.loss = np.zeros(n)
         self.t = np.zeros(n)
+        self._g_shafts = np.ascontiguousarray(params.train.G, dtype=F64)
         self.reset()
 
     @property
@@ -582,24 +596,18 @@ class BatchBench:
         return self._outputs(slice(b, b + 1))[0]
 
     def _outputs(self, rows: slice) -> list[PlantOutputs]:
-        # element-wise sums in a fixed order: a bench's figures do not depend on how many
-        # benches are evaluated with it (a matrix product's rounding can)
+        # compiled sums in a fixed order: a bench's figures do not depend on how many
+        # benches are evaluated with it (a BLAS product's rounding can)
         p = self.params
         q, qd = self.q[rows], self.qdot[rows]
         j_in, j_out = p.input_dyno.inertia_kg_m2, p.output_dyno.inertia_kg_m2
-        g, m = np.asarray(p.train.G, dtype=F64), self.mx.m
-        dof = q.shape[1]
-        shafts = q[:, :1] * g[:, 0]
-        mq = q[:, :1] * m[:, 0]
-        for j in range(1, dof):
-            shafts = shafts + q[:, j : j + 1] * g[:, j]
-            mq = mq + q[:, j : j + 1] * m[:, j]
-        kin = q[:, 0] * mq[:, 0]
-        for j in range(1, dof):
-            kin = kin + q[:, j] * mq[:, j]
+        shafts = np.empty((q.shape[0], self._g_shafts.shape[0]))
+        kin = np.empty(q.shape[0])
+        _slips(q, self._g_shafts, shafts)
+        _kinetic(q, self.mx.m, kin)
         t_in = (self.dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
         t_out = (-(self.dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
-        sh, ke = shafts.tolist(), (0.5 * kin).tolist()
+        sh, ke = shafts.tolist(), kin.tolist()
         ql, t, loss = q.tolist(), self.t[rows].tolist(), self.loss[rows].tolist()
         pres, y = self.pres[rows].tolist(), self.y[rows].tolist()
         f, ast = self.f[rows].tolist(), self.ast[rows].tolist()
