@@ -431,17 +431,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 "--param",
                 f"{name} must be whole numbers (UDS record), got {bad[0]:g}",
             )
-    for lo, hi in (("sync_time_min_ms", "sync_time_max_ms"),):
-        bad_v = next(
-            (
-                v
-                for v in variants
-                if v.get(lo, overlap.PARAMS[lo][0]) > v.get(hi, overlap.PARAMS[hi][0])
-            ),
-            None,
-        )
-        if bad_v is not None:
-            raise ConfigError("command line", "--param", f"{lo} above {hi} in a variant: {bad_v}")
+    lo, hi = "sync_time_min_ms", "sync_time_max_ms"
+    d_lo, d_hi = overlap.PARAMS[lo][0], overlap.PARAMS[hi][0]
+    bad_v = next((v for v in variants if v.get(lo, d_lo) > v.get(hi, d_hi)), None)
+    if bad_v is not None:
+        raise ConfigError("command line", "--param", f"{lo} above {hi} in a variant: {bad_v}")
     frm, _, to = args.shift.partition("-")
     gears = params.train.gears
     for g in (frm, to):

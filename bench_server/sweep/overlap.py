@@ -36,6 +36,9 @@ import struct
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from bench_server.ecu.tcu import TcuCommand
+from bench_server.plc.program import Fault, Mode
+
 if TYPE_CHECKING:
     from bench_server.app import BenchServer
 
@@ -140,8 +143,6 @@ class OverlapUpshift:
             self._c = (names.index(off.pop()), names.index(on.pop()))
 
     def _gear(self, s: BenchServer, gear: str) -> None:
-        from bench_server.ecu.tcu import TcuCommand
-
         els = s.tcu.p.gears[gear]
         hold = self.values["hold_bar"]
         s.tcu.manual(TcuCommand(tuple(hold if n in els else 0.0 for n in s.tcu.p.elements)))
@@ -162,8 +163,6 @@ class OverlapUpshift:
         self.phase, self.t_phase_s = phase, t
 
     def _at_speed(self, s: BenchServer) -> bool:
-        from bench_server.plc.program import Mode
-
         if s.plc.mode != Mode.RUNNING:
             return False
         target = self.values["output_speed_rad_s"]
@@ -185,8 +184,6 @@ class OverlapUpshift:
             self._enter("done", t)
 
     def _plc_ok(self, s: BenchServer) -> bool:
-        from bench_server.plc.program import Fault, Mode
-
         return s.plc.mode == Mode.RUNNING and s.plc.fault == Fault.NONE
 
     def _shift(self, s: BenchServer) -> None:
