@@ -49,13 +49,11 @@ def with_defects(cfg: BenchConfig, factors: dict[str, float]) -> BenchConfig:
         return cfg
     from bench_server.config.server import DefectConfig
 
-    keys = {tuple(k.split(".", 1)) for k in factors}
-    keep = tuple(d for d in cfg.uut.defects if (d.kind, d.element) not in keys)
+    pairs = {tuple(k.split(".", 1)): f for k, f in factors.items()}  # (kind, element)
+    keep = tuple(d for d in cfg.uut.defects if (d.kind, d.element) not in pairs)
     new = tuple(
-        DefectConfig.model_validate(
-            {"kind": k.split(".", 1)[0], "element": k.split(".", 1)[1], "factor": f}
-        )
-        for k, f in factors.items()
+        DefectConfig.model_validate({"kind": kind, "element": el, "factor": f})
+        for (kind, el), f in pairs.items()
     )
     return cfg.model_copy(update={"uut": cfg.uut.model_copy(update={"defects": keep + new})})
 

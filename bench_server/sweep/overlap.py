@@ -98,7 +98,7 @@ def gear_code(gear: str) -> int:
 
 @dataclass
 class OverlapUpshift:
-    """One variant of the procedure, stepped by :class:`~bench_server.sweep.batch.Lockstep`."""
+    """One variant of the procedure, stepped by :func:`~bench_server.sweep.batch.run_chunk`."""
 
     values: dict[str, float]
     from_gear: str = "3"
