@@ -134,8 +134,8 @@ def _cpus(text: str) -> tuple[int, ...]:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from bench_server.app import build_image, build_matrix, check_defects
     from bench_server.config.plant import load_bench_params
+    from bench_server.config.station import build_image, build_matrix, check_defects
 
     cfg = load_config(args.file)
     # what run would read besides the file: transmission, DBC and mapping, PLC tag map
@@ -313,7 +313,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
             state = "yes" if rep.get("effective") else "no "
             print(f"bench-server:   {name:<16} {state} {rep.get('detail', '')}", file=sys.stderr)
 
-    result = run_server(cfg, params, log, duration, report, config_path=args.config)
+    def ready(endpoints: dict[str, str]) -> None:
+        # the address: what each endpoint's description starts with
+        listed = ", ".join(f"{k} {v.split(' ')[0].rstrip(',:')}" for k, v in endpoints.items())
+        print(f"bench-server: ready: {listed or 'no endpoints'}", file=sys.stderr, flush=True)
+
+    result = run_server(cfg, params, log, duration, report, config_path=args.config, ready=ready)
     s = result.summary
     lat = s["latency"]
 
@@ -573,7 +578,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--mlock", action="store_const", const=True, help="mlockall")
     run.add_argument("--timer-slack-ns", type=int, metavar="NS", help="timer slack, e.g. 1")
     run.add_argument("--spin-margin-us", type=float, metavar="US", help="spin before deadlines")
-    run.add_argument("--dma-latency", action="store_const", const=True, help="cpu_dma_latency 0")
+    run.add_argument(
+        "--dma-latency", action=argparse.BooleanOptionalAction, default=None,
+        help="hold /dev/cpu_dma_latency at 0 while running (default where permitted)",
+    )  # fmt: skip
     run.add_argument("--loop", choices=["uvloop", "asyncio"], help="event loop")
     run.add_argument("--telemetry", metavar="ENDPOINT", help="ZeroMQ PUB bind address")
     run.add_argument("--control", metavar="ENDPOINT", help="ZeroMQ REP bind address")

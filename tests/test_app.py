@@ -15,12 +15,13 @@ from typing import TYPE_CHECKING
 import pytest
 import zmq
 
-from bench_server.app import BenchServer, run_server
+from bench_server.app import run_server
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
 from bench_server.io.control import InjectFault, Pause, Reset, Resume, SetParam
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.runtime.timing_log import read_log
+from tests.helpers.bench import HandBench
 
 if TYPE_CHECKING:
     from bench_server.plant.bench import BenchParams
@@ -84,10 +85,12 @@ def test_work_order_inbox_then_plant_then_publish(params: BenchParams) -> None:
     import asyncio
 
     calls: list[str] = []
-    server = BenchServer(load_config(), params, TwinPlant(calls), RecordingPublisher(calls))  # type: ignore[arg-type]
+    server = HandBench(load_config(), params, TwinPlant(calls), publisher=RecordingPublisher(calls))
     loop = asyncio.new_event_loop()
     fut = loop.create_future()
-    server._inbox.append((SetParam(cmd="set_param", name="input_torque_nm", value=80.0), fut))
+    server.control._inbox.append(
+        (SetParam(cmd="set_param", name="input_torque_nm", value=80.0), fut)
+    )
     calls.clear()
     server.cycle(0)  # index 0 publishes a plant message (decimation 10)
     # the request reached the PLC before its scan; the plant stepped; telemetry came last
@@ -103,15 +106,15 @@ def test_work_order_inbox_then_plant_then_publish(params: BenchParams) -> None:
 def test_control_semantics(params: BenchParams) -> None:
     calls: list[str] = []
     twin = TwinPlant(calls)
-    server = BenchServer(load_config(), params, twin)
-    server._apply(Pause(cmd="pause"))
+    server = HandBench(load_config(), params, twin)
+    server.station.apply(Pause(cmd="pause"))
     server.cycle(0)
     assert twin.steps == 0  # paused: no plant step
     assert server.status()["state"] == "paused"
     with pytest.raises(ValueError, match="unknown defect 'worn_gears'"):
-        server._apply(InjectFault(cmd="inject_fault", fault="worn_gears", element="K81"))
+        server.station.apply(InjectFault(cmd="inject_fault", fault="worn_gears", element="K81"))
     with pytest.raises(ValueError, match="weak_clutch needs a shift element"):
-        server._apply(InjectFault(cmd="inject_fault", fault="weak_clutch"))
+        server.station.apply(InjectFault(cmd="inject_fault", fault="weak_clutch"))
     for name, value, match in [
         ("input_torque_nm", "a", "finite number"),
         ("pump_on", 1.0, "true or false"),
@@ -121,19 +124,19 @@ def test_control_semantics(params: BenchParams) -> None:
         ("nope", 1.0, "unknown parameter"),
     ]:
         with pytest.raises(ValueError, match=match):
-            server._apply(SetParam(cmd="set_param", name=name, value=value))
-    server._apply(SetParam(cmd="set_param", name="gear", value="none"))
-    assert server.tcu.command is not None
-    assert set(server.tcu.command.pressure_bar) == {0.0}
-    server._apply(SetParam(cmd="set_param", name="pressure_bar.K27", value=8.0))
-    server._apply(Resume(cmd="resume"))
+            server.station.apply(SetParam(cmd="set_param", name=name, value=value))
+    server.station.apply(SetParam(cmd="set_param", name="gear", value="none"))
+    assert server.station.tcu.command is not None
+    assert set(server.station.tcu.command.pressure_bar) == {0.0}
+    server.station.apply(SetParam(cmd="set_param", name="pressure_bar.K27", value=8.0))
+    server.station.apply(Resume(cmd="resume"))
     server.cycle(1)
     k27 = params.train.element_names.index("K27")
-    assert server.inputs.valve_command_ma[k27] == 500.0  # through the TCU calibration
+    assert server.station.inputs.valve_command_ma[k27] == 500.0  # through the TCU calibration
     assert twin.inputs[-1].valve_command_ma[k27] == 500.0
-    server._apply(Reset(cmd="reset", gear="5", output_speed_rad_s=200.0))
+    server.station.apply(Reset(cmd="reset", gear="5", output_speed_rad_s=200.0))
     assert calls[-1] == "reset:5"
-    assert server.inputs.output_speed_set_rad_s == 200.0
+    assert server.station.inputs.output_speed_set_rad_s == 200.0
 
 
 def test_plant_failure_stops_with_exit_1_and_flushed_log(
@@ -282,30 +285,39 @@ def test_inject_fault_adds_replaces_and_clears_defects(params: BenchParams) -> N
     from bench_server.plant.kernel import FastBench
 
     plant = FastBench(params)
-    server = BenchServer(load_config(), params, plant)
+    server = HandBench(load_config(), params, plant)
     k = params.train.element_names.index("K81")
     mu = params.elements[k].mu_static
-    r = server._apply(InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81"))
+    r = server.station.apply(InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81"))
     assert r["uut"]["defects"] == [{"kind": "weak_clutch", "element": "K81", "factor": 0.7}]
     assert plant.pk.el[k, 1] == pytest.approx(0.7 * mu)  # the running kernel's mu_static
-    r = server._apply(
+    r = server.station.apply(
         InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81", value=0.5)
     )
     assert r["uut"]["defects"] == [{"kind": "weak_clutch", "element": "K81", "factor": 0.5}]
     assert plant.pk.el[k, 1] == pytest.approx(0.5 * mu)  # replaced, not compounded
-    server._apply(InjectFault(cmd="inject_fault", fault="speed_sensor_dropout", element="input"))
+    server.station.apply(
+        InjectFault(cmd="inject_fault", fault="speed_sensor_dropout", element="input")
+    )
     server.cycle(0)
     server.cycle(1)
-    assert server.tcu.status(server._w_int, 1)["w_in_rpm"] == 0.0  # the TCU's sensor is dead
-    assert server.last is not None
-    w_in = float(params.train.gears["3"].ratio) * server.last.w_out_rad_s  # 3rd gear holds
-    assert server.last.w_in_rad_s == pytest.approx(w_in, rel=1e-3)  # the bench still sees it
-    assert server.plc.values(server.plc_in, server.last)["w_in_rad_s"] == server.last.w_in_rad_s
-    r = server._apply(InjectFault(cmd="inject_fault", fault="none"))
+    assert (
+        server.station.tcu.status(server.station._w_int, 1)["w_in_rpm"] == 0.0
+    )  # the TCU's sensor is dead
+    assert server.station.last is not None
+    w_in = float(params.train.gears["3"].ratio) * server.station.last.w_out_rad_s  # 3rd gear holds
+    assert server.station.last.w_in_rad_s == pytest.approx(
+        w_in, rel=1e-3
+    )  # the bench still sees it
+    assert (
+        server.station.plc.values(server.station.plc_in, server.station.last)["w_in_rad_s"]
+        == server.station.last.w_in_rad_s
+    )
+    r = server.station.apply(InjectFault(cmd="inject_fault", fault="none"))
     assert r["uut"]["defects"] == []
     assert plant.pk.el[k, 1] == pytest.approx(mu)
     server.cycle(2)
-    assert server.tcu.status(server._w_int, 1)["w_in_rpm"] > 900.0
+    assert server.station.tcu.status(server.station._w_int, 1)["w_in_rpm"] > 900.0
 
 
 def test_defects_from_the_configuration_and_their_errors(
@@ -319,8 +331,10 @@ def test_defects_from_the_configuration_and_their_errors(
             "uut": cfg.uut.model_validate({"defects": [{"kind": "slow_fill", "element": "B05"}]})
         }
     )
-    server = BenchServer(good, params, FastBench(params))
-    assert [(d.kind, d.element, d.factor) for d in server.defects] == [("slow_fill", "B05", 2.0)]
+    server = HandBench(good, params, FastBench(params))
+    assert [(d.kind, d.element, d.factor) for d in server.station.defects] == [
+        ("slow_fill", "B05", 2.0)
+    ]
     bad = tmp_path / "bad.toml"
     bad.write_text('[[uut.defects]]\nkind = "weak_clutch"\nelement = "K99"\n')
     p = subprocess.run(

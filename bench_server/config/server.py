@@ -37,7 +37,9 @@ class RealtimeConfig(_Model):
     timer_slack_ns: int = Field(
         0, ge=0, le=50_000, description="PR_SET_TIMERSLACK in ns; 0 = kernel default"
     )
-    cpu_dma_latency: bool = Field(False, description="hold /dev/cpu_dma_latency at 0")
+    cpu_dma_latency: bool = Field(
+        True, description="hold /dev/cpu_dma_latency at 0 while running (where permitted)"
+    )
     spin_margin_s: float = Field(
         0.0, ge=0.0, le=5e-4, description="busy-wait this long before each deadline (FIFO only)"
     )

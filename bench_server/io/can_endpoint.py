@@ -22,8 +22,14 @@ from typing import TYPE_CHECKING, Any
 import can
 import isotp
 
+from bench_server.core.errors import ConfigError
+from bench_server.io.endpoint import Endpoint
+
 if TYPE_CHECKING:
     from collections.abc import Callable
+
+    from bench_server.io.endpoint import EndpointContext
+    from bench_server.station import Station
 
 
 @dataclass
@@ -175,3 +181,99 @@ class IsoTpChannel:
         """Queue one payload (sent over the next ``process`` calls)."""
         self.layer.send(payload)
         self.layer.process(do_rx=False)
+
+
+class CanKind(Endpoint):
+    """The ``can`` endpoint kind: the bus, the station's cyclic frames and UDS over ISO-TP.
+
+    Drain: the frames due go out first (their period jitter is then the wake-up jitter
+    alone), then every received frame goes to ISO-TP (the UDS request id) or to the station,
+    and the complete UDS requests are answered.  Emit: the station's own UDS responses go
+    out, ISO-TP sends what is queued.
+    """
+
+    name = "can"
+    status_path = ("can",)
+
+    def __init__(self, ctx: EndpointContext) -> None:
+        """Keep the configuration; the bus opens in :meth:`open`."""
+        self._cfg = ctx.cfg
+        self._station = ctx.station
+        self.bus: CanEndpoint | None = None
+        self.isotp: IsoTpChannel | None = None
+
+    async def open(self) -> None:
+        """Open the bus and start receiving on the running loop."""
+        import asyncio
+
+        c = self._cfg.can
+        try:
+            self.bus = CanEndpoint(c.interface, c.channel, c.rx_queue_frames)
+        except Exception as err:  # python-can raises many types for a bad interface/channel
+            raise ConfigError(
+                "configuration",
+                "can.interface",
+                f"cannot open {c.interface}:{c.channel}: {type(err).__name__}: {err}",
+            ) from err
+        self.attach(self.bus)
+        self.bus.start(asyncio.get_running_loop())
+
+    def attach(self, bus: CanEndpoint) -> None:
+        """Use ``bus`` (opened, receiving) and put ISO-TP on it (what :meth:`open` does)."""
+        u = self._cfg.uds
+        self.bus = bus
+        self.isotp = IsoTpChannel(
+            bus, u.request_id, u.response_id, {"stmin": u.stmin_ms, "blocksize": u.blocksize}
+        )
+
+    def drain(self, station: Station) -> None:
+        """Cyclic frames out, received frames in, UDS requests answered."""
+        bus, iso = self.bus, self.isotp
+        assert bus is not None
+        assert iso is not None
+        for fid, payload in station.tx_due():
+            bus.send(fid, payload)
+        if bus.failure is not None:
+            raise RuntimeError(bus.failure)
+        for msg in bus.drain():
+            if not msg.is_extended_id and msg.arbitration_id == iso.rxid:
+                iso.feed(msg)
+            else:
+                station.receive(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+        for payload in iso.process():
+            for resp in station.uds_request(payload):
+                iso.send(resp)
+
+    def emit(self, station: Station, k: int) -> None:
+        """Send the station's own UDS responses; let ISO-TP send what is queued."""
+        iso = self.isotp
+        assert iso is not None
+        while station.uds_out:
+            iso.send(station.uds_out.popleft())
+        iso.process()
+
+    def status(self) -> dict[str, Any]:
+        """Bus counters, unknown frames and the matrix' counters."""
+        assert self.bus is not None
+        mx = self._station.matrix
+        return {
+            **vars(self.bus.counters),
+            "unknown_frames": self._station.unknown_frames,
+            "matrix": vars(mx.counters) if mx is not None else None,
+            "socketcand": None,
+        }
+
+    def describe(self) -> str:
+        """Bus and UDS ids."""
+        c, u = self._cfg.can, self._cfg.uds
+        return f"{c.interface}:{c.channel}, UDS 0x{u.request_id:03X} -> 0x{u.response_id:03X}"
+
+    async def close(self) -> None:
+        """Shut the bus down."""
+        if self.bus is not None:
+            self.bus.close()
+
+
+def make(ctx: EndpointContext) -> CanKind:
+    """Registry factory of the ``can`` kind."""
+    return CanKind(ctx)

@@ -149,9 +149,12 @@ class CanMatrix:
 
     def receive(self, frame: can.Message, t_s: float) -> bool:
         """Check and decode one frame of a receive id; return whether it was accepted."""
-        rx = self._rx[frame.arbitration_id]
+        return self.receive_frame(frame.arbitration_id, bytes(frame.data), t_s)
+
+    def receive_frame(self, can_id: int, data: bytes, t_s: float) -> bool:
+        """As :meth:`receive`, for a frame given as its id and payload."""
+        rx = self._rx[can_id]
         c = self.counters
-        data = bytes(frame.data)
         if len(data) != rx.msg.length:
             c.bad_dlc += 1
             return False

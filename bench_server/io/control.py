@@ -17,91 +17,38 @@ serving.  The handler that applies a request runs in the server's cycle (single 
 from __future__ import annotations
 
 import asyncio
+import collections
+import contextlib
 import json
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import zmq
 import zmq.asyncio
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from bench_server.config.requests import parse_request
+from bench_server.core.errors import ConfigError
+from bench_server.io.endpoint import Endpoint
+from bench_server.station.requests import (
+    InjectFault,
+    Pause,
+    Request,
+    Reset,
+    Resume,
+    SetParam,
+    Status,
+    Stop,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Awaitable, Callable
 
+    from bench_server.io.endpoint import EndpointContext
+    from bench_server.station import Station
 
-class _Req(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Status(_Req):
-    """Report the server state."""
-
-    cmd: Literal["status"]
-
-
-class Pause(_Req):
-    """Stop stepping the plant (the cycle and telemetry go on)."""
-
-    cmd: Literal["pause"]
-
-
-class Resume(_Req):
-    """Step the plant again."""
-
-    cmd: Literal["resume"]
-
-
-class Reset(_Req):
-    """Reset the plant to rest, or rolling in a gear."""
-
-    cmd: Literal["reset"]
-    gear: str | None = None
-    output_speed_rad_s: float = 0.0
-
-
-class SetParam(_Req):
-    """Set one plant input (names in the README)."""
-
-    cmd: Literal["set_param"]
-    name: str
-    value: float | bool | str
-
-
-class InjectFault(_Req):
-    """Make the unit under test defective (``bench_server.plant.defects``); ``none`` heals it."""
-
-    cmd: Literal["inject_fault"]
-    fault: str
-    element: str | None = None
-    value: float | None = None
-
-
-class Stop(_Req):
-    """Stop the server cleanly."""
-
-    cmd: Literal["stop"]
-
-
-Request = Annotated[
-    Status | Pause | Resume | Reset | SetParam | InjectFault | Stop, Field(discriminator="cmd")
-]
-_ADAPTER: TypeAdapter[Request] = TypeAdapter(Request)
-
-
-def parse_request(raw: bytes) -> Request:
-    """Validate one request.
-
-    :raises ValueError: with a human-readable reason.
-    """
-    try:
-        data = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"not a JSON request: {err}") from err
-    try:
-        return _ADAPTER.validate_python(data)
-    except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "request"
-        raise ValueError(f"{where}: {first['msg']}") from err
+__all__ = [
+    "ControlServer", "InjectFault", "Pause", "Request", "Reset", "Resume", "SetParam", "Status",
+    "Stop", "parse_request", "reply_bytes",
+]  # fmt: skip
 
 
 def reply_bytes(ok: bool, payload: Any) -> bytes:
@@ -182,3 +129,75 @@ class ControlServer:
         if not self._closed:
             self._closed = True
             self._sock.close(0)
+
+
+class ControlKind(Endpoint):
+    """The ``control`` endpoint kind: requests queued for the cycle, applied by the station.
+
+    ``status`` and ``stop`` are answered at once (``stop`` stops the server after the
+    reply); every other request waits for the next cycle, which applies it (the single
+    writer) and answers with the whole status.
+    """
+
+    name = "control"
+
+    def __init__(self, ctx: EndpointContext) -> None:
+        """Keep the configuration; the socket binds in :meth:`open`."""
+        self._cfg = ctx.cfg.control
+        self._ctx = ctx
+        self.server: ControlServer | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._inbox: collections.deque[tuple[Request, asyncio.Future[dict[str, Any]]]] = (
+            collections.deque()
+        )
+
+    async def handle(self, req: Request) -> dict[str, Any]:
+        """Queue a request for the cycle and wait for its result."""
+        if isinstance(req, Status | Stop):  # the control server stops us after replying
+            return self._ctx.full_status()
+        fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+        self._inbox.append((req, fut))
+        return await fut
+
+    async def open(self) -> None:
+        """Bind the REP socket and serve it."""
+        c = self._cfg
+        try:
+            self.server = ControlServer(c.endpoint, self.handle, c.reply_timeout_s, self._ctx.stop)
+        except zmq.ZMQError as err:
+            raise ConfigError(
+                "configuration", "control.endpoint", f"cannot bind {c.endpoint}: {err}"
+            ) from err
+        self._task = asyncio.create_task(self.server.serve(), name="control")
+
+    def drain(self, station: Station) -> None:
+        """Apply the queued requests in order; answer each (a refusal is its error)."""
+        while self._inbox:
+            req, fut = self._inbox.popleft()
+            if fut.done():  # the requester gave up
+                continue
+            try:
+                station.apply(req)
+            except ValueError as err:
+                fut.set_exception(err)
+            else:
+                fut.set_result(self._ctx.full_status())
+
+    def describe(self) -> str:
+        """Return the bound address."""
+        return self.server.endpoint if self.server is not None else self._cfg.endpoint
+
+    async def close(self) -> None:
+        """Stop serving; close the socket."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        if self.server is not None:
+            self.server.close()
+
+
+def make(ctx: EndpointContext) -> ControlKind:
+    """Registry factory of the ``control`` kind."""
+    return ControlKind(ctx)

@@ -24,10 +24,14 @@ from pymodbus.datastore import ModbusServerContext
 from pymodbus.pdu import ExceptionResponse, ModbusPDU
 from pymodbus.server import ModbusTcpServer
 
+from bench_server.core.errors import ConfigError
 from bench_server.core.image import ProcessImage, Table
+from bench_server.io.endpoint import FieldbusKind
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
+
+    from bench_server.io.endpoint import EndpointContext
 
 TABLE_OF_FC = {1: Table.COIL, 5: Table.COIL, 15: Table.COIL, 2: Table.DISCRETE_INPUT,
                3: Table.HOLDING, 6: Table.HOLDING, 16: Table.HOLDING, 22: Table.HOLDING,
@@ -168,3 +172,40 @@ class ModbusEndpoint:
     def status(self) -> dict[str, int]:
         """Request counters."""
         return {"reads": self.reads, "writes": self.writes, "exceptions": self.exceptions}
+
+
+class ModbusKind(FieldbusKind):
+    """The ``modbus`` endpoint kind: the process image over Modbus/TCP."""
+
+    name = "modbus"
+    status_path = ("plc", "fieldbus", "ModbusEndpoint")
+
+    def __init__(self, ctx: EndpointContext) -> None:
+        """Keep the configuration; the server listens from :meth:`open`."""
+        self._cfg = ctx.cfg.modbus
+        image = ctx.station.image
+        assert image is not None
+        self._image = image
+
+    async def open(self) -> None:
+        """Listen."""
+        mc = self._cfg
+        self.server = ModbusEndpoint(self._image, mc.host, mc.port, mc.unit_id, mc.one_based)
+        try:
+            await self.server.start()
+        except OSError as err:
+            raise ConfigError("configuration", "modbus.port", str(err)) from err
+
+    def describe(self) -> str:
+        """Address, unit, numbering, tags."""
+        mc = self._cfg
+        port = self.server.port if self.server is not None else mc.port
+        return (
+            f"tcp://{mc.host}:{port} unit {mc.unit_id}, "
+            f"{'1' if mc.one_based else '0'}-based, {len(self._image.tags)} tags"
+        )
+
+
+def make(ctx: EndpointContext) -> ModbusKind:
+    """Registry factory of the ``modbus`` kind."""
+    return ModbusKind(ctx)

@@ -26,10 +26,14 @@ from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.address_space import AttributeService
 from asyncua.server.server import Server
 
+from bench_server.core.errors import ConfigError
 from bench_server.core.image import DType, ProcessImage, Tag
+from bench_server.io.endpoint import FieldbusKind
 
 if TYPE_CHECKING:
     from asyncua.common.node import Node
+
+    from bench_server.io.endpoint import EndpointContext
 
 #: asyncua's ``ua`` types are NewType wrappers mypy cannot follow through plain ints and strs
 ua: Any = asyncua.ua
@@ -217,3 +221,40 @@ class OpcUaEndpoint:
     def status(self) -> dict[str, int]:
         """Write counters."""
         return {"writes": self.writes, "refused": self.refused, "pushes": self.pushes}
+
+
+class OpcUaKind(FieldbusKind):
+    """The ``opcua`` endpoint kind: the process image over OPC UA (node ids ``s=<tag>``)."""
+
+    name = "opcua"
+    status_path = ("plc", "fieldbus", "OpcUaEndpoint")
+
+    def __init__(self, ctx: EndpointContext) -> None:
+        """Check the endpoint URL; the server starts in :meth:`open`."""
+        self._cfg = ctx.cfg.opcua
+        image = ctx.station.image
+        assert image is not None
+        try:
+            self.server = OpcUaEndpoint(image, self._cfg.endpoint, self._cfg.namespace_uri)
+        except ValueError as err:
+            raise ConfigError("configuration", "opcua.endpoint", str(err)) from err
+
+    async def open(self) -> None:
+        """Start the server."""
+        try:
+            await self.server.start()
+        except OSError as err:
+            raise ConfigError("configuration", "opcua.endpoint", str(err)) from err
+
+    def describe(self) -> str:
+        """URL, namespace."""
+        oc, srv = self._cfg, self.server
+        host = urlparse(oc.endpoint).hostname
+        return (
+            f"opc.tcp://{host}:{srv.port} ns {oc.namespace_uri!r} (ns={srv.ns}), node ids s=<tag>"
+        )
+
+
+def make(ctx: EndpointContext) -> OpcUaKind:
+    """Registry factory of the ``opcua`` kind."""
+    return OpcUaKind(ctx)

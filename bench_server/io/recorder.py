@@ -19,10 +19,19 @@ import can
 import numpy as np
 from asammdf import MDF, Signal
 
+from bench_server.core.errors import ConfigError
+from bench_server.core.signals import unit_of
+from bench_server.io.endpoint import Endpoint
+
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
     from numpy.typing import NDArray
+
+    from bench_server.io.endpoint import EndpointContext
+    from bench_server.plant.bench import BenchParams
+    from bench_server.plant.ports import PlantOutputs
+    from bench_server.station import Station
 
 CHUNK = 1000
 
@@ -134,3 +143,91 @@ class Recorder:
         """Counters for ``status`` and the summary."""
         return {"dir": str(self.dir), "samples": self.samples + self._n, "frames": self.frames,
                 "error": self.error}  # fmt: skip
+
+
+#: per-element and per-shaft signals of :class:`~bench_server.plant.ports.PlantOutputs`
+_PER_ELEMENT = ("pressures_bar", "slip_rad_s", "element_torque_nm", "actuator_states")
+
+
+def record_channels(signals: tuple[str, ...], params: BenchParams) -> list[tuple[str, str]]:
+    """MF4 channel names and units: one per scalar signal, one per element/shaft otherwise."""
+    tr = params.train
+    out = []
+    for sig in signals:
+        unit = unit_of(sig)
+        if sig == "shaft_speeds_rad_s":
+            out += [(f"{sig}.{n}", unit) for n in tr.shaft_names]
+        elif sig in _PER_ELEMENT:
+            out += [(f"{sig}.{n}", unit) for n in tr.element_names]
+        else:
+            out.append((sig, unit))
+    return out
+
+
+def record_values(signals: tuple[str, ...], out: PlantOutputs) -> list[float]:
+    """One row of :func:`record_channels` values (actuator states S1..S4 as 1..4)."""
+    row: list[float] = []
+    for sig in signals:
+        v = getattr(out, sig)
+        if sig == "actuator_states":
+            row += [float(s[1:]) for s in v]
+        elif isinstance(v, tuple):
+            row += v
+        else:
+            row.append(v)
+    return row
+
+
+class RecordKind(Endpoint):
+    """The ``record`` endpoint kind: plant signals every n-th cycle, the CAN traffic."""
+
+    name = "record"
+    status_path = ("record",)
+
+    def __init__(self, ctx: EndpointContext) -> None:
+        """Keep the configuration and the CAN endpoint to tap; files open in :meth:`open`."""
+        self._cfg = ctx.cfg.record
+        self._params = ctx.params
+        self._can = ctx.opened.get("can")
+        self.recorder: Recorder | None = None
+        self._cycles = 0
+
+    async def open(self) -> None:
+        """Open the files; tap the CAN bus."""
+        rc = self._cfg
+        assert rc.dir is not None
+        try:
+            self.recorder = Recorder(rc.dir, record_channels(rc.signals, self._params), rc.can)
+        except OSError as err:
+            raise ConfigError("configuration", "record.dir", str(err)) from err
+        bus = getattr(self._can, "bus", None)
+        if bus is not None and rc.can:
+            bus.tap = self.recorder.frame
+
+    def emit(self, station: Station, k: int) -> None:
+        """Sample the plant every ``decimation``-th executed cycle."""
+        rec, out = self.recorder, station.last
+        if rec is not None and out is not None:
+            if self._cycles % self._cfg.decimation == 0:
+                rec.sample(out.t_s, record_values(self._cfg.signals, out))
+            self._cycles += 1
+
+    def status(self) -> dict[str, Any] | None:
+        """Files, samples, frames, the writer's error."""
+        return self.recorder.status() if self.recorder is not None else None
+
+    def describe(self) -> str:
+        """Where and what."""
+        rc = self._cfg
+        can_files = "can.blf, can.asc" if self._can is not None and rc.can else "no CAN"
+        return f"{rc.dir}: plant.mf4 (every {rc.decimation}. cycle), {can_files}"
+
+    async def close(self) -> None:
+        """Write complete files."""
+        if self.recorder is not None:
+            self.recorder.close()
+
+
+def make(ctx: EndpointContext) -> RecordKind:
+    """Registry factory of the ``record`` kind."""
+    return RecordKind(ctx)

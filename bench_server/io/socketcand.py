@@ -20,9 +20,15 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
+
+from bench_server.core.errors import ConfigError
+from bench_server.io.endpoint import Endpoint
+
+if TYPE_CHECKING:
+    from bench_server.io.endpoint import EndpointContext
 
 
 @dataclass
@@ -175,3 +181,46 @@ class SocketcandServer:
     def status(self) -> dict[str, Any]:
         """Counters and the bound port."""
         return {"port": self.port, **vars(self.counters), "connected": len(self._clients)}
+
+
+class SocketcandKind(Endpoint):
+    """The ``socketcand`` endpoint kind: the bench bus for TCP clients.
+
+    Clients: python-can's ``socketcand`` interface, the socketcand tools.
+    """
+
+    name = "socketcand"
+    status_path = ("can", "socketcand")
+
+    def __init__(self, ctx: EndpointContext) -> None:
+        """Keep the configuration; the bridge opens in :meth:`open`."""
+        self._cfg = ctx.cfg
+        self.bridge: SocketcandServer | None = None
+
+    async def open(self) -> None:
+        """Open the bridge's bus node and listen."""
+        c, s = self._cfg.can, self._cfg.socketcand
+        try:
+            self.bridge = SocketcandServer(c.interface, c.channel, s.host, s.port)
+            await self.bridge.start()
+        except OSError as err:
+            raise ConfigError("configuration", "socketcand.port", f"cannot listen: {err}") from err
+
+    def status(self) -> dict[str, Any] | None:
+        """Port, counters, clients."""
+        return self.bridge.status() if self.bridge is not None else None
+
+    def describe(self) -> str:
+        """Where it listens and which bus it serves."""
+        port = self.bridge.port if self.bridge is not None else self._cfg.socketcand.port
+        return f"tcp://{self._cfg.socketcand.host}:{port} bus {self._cfg.can.channel}"
+
+    async def close(self) -> None:
+        """Stop listening."""
+        if self.bridge is not None:
+            await self.bridge.close()
+
+
+def make(ctx: EndpointContext) -> SocketcandKind:
+    """Registry factory of the ``socketcand`` kind."""
+    return SocketcandKind(ctx)

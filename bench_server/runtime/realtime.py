@@ -29,6 +29,10 @@ class OptionReport:
     detail: str
 
 
+#: how to turn the default dma-latency hold off
+_DMA_OFF = "--no-dma-latency or runtime.realtime.cpu_dma_latency = false turns it off"
+
+
 @dataclass(frozen=True, slots=True)
 class RealtimeOptions:
     """Requested real-time settings.
@@ -37,7 +41,9 @@ class RealtimeOptions:
     :param cpus: CPUs to pin the process to; empty keeps the affinity.
     :param mlock: lock all pages (``mlockall(MCL_CURRENT | MCL_FUTURE)``).
     :param timer_slack_ns: timer slack to set; 0 keeps the default (50 us).
-    :param cpu_dma_latency: hold ``/dev/cpu_dma_latency`` at 0 while running.
+    :param cpu_dma_latency: hold ``/dev/cpu_dma_latency`` at 0 while running (the server's
+        default: it keeps the CPUs out of deep C-states, whose exit latency would add to
+        every wake-up).
     :param spin_margin_ns: wake this early and busy-wait to the deadline (FIFO only).
     """
 
@@ -142,21 +148,25 @@ def apply(opts: RealtimeOptions) -> AppliedRealtime:
             fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
             os.write(fd, (0).to_bytes(4, "little"))
             out._dma_fd = fd
-            r["cpu_dma_latency"] = OptionReport(True, True, "held at 0 us")
+            r["cpu_dma_latency"] = OptionReport(
+                True, True, f"held at 0 us (deep C-states off while running; {_DMA_OFF})"
+            )
         except PermissionError as err:
-            why = "needs write access to /dev/cpu_dma_latency (root)"
+            why = f"needs write access to /dev/cpu_dma_latency (root); {_DMA_OFF}"
             r["cpu_dma_latency"] = OptionReport(True, False, f"failed: {err.strerror}; {why}")
         except OSError as err:
             r["cpu_dma_latency"] = OptionReport(True, False, f"failed: {err.strerror}")
     else:
-        r["cpu_dma_latency"] = OptionReport(False, False, "off")
+        r["cpu_dma_latency"] = OptionReport(False, False, "off (--dma-latency holds it at 0)")
     if opts.spin_margin_ns:
         if out.fifo:
             out.spin_margin_ns = opts.spin_margin_ns
             r["spin_margin"] = OptionReport(opts.spin_margin_ns, True, "busy-wait before deadlines")
         else:
             r["spin_margin"] = OptionReport(
-                opts.spin_margin_ns, False, "ignored: only safe under SCHED_FIFO (TIMING.md 4)"
+                opts.spin_margin_ns,
+                False,
+                "ignored: only safe under SCHED_FIFO (a spinning task can be preempted)",
             )
     else:
         r["spin_margin"] = OptionReport(0, False, "off")

@@ -1,19 +1,21 @@
-"""Many variants in lockstep: one server (PLC, TCU, UDS) per variant, one kernel call per cycle.
+"""Many variants in lockstep: one station (PLC, TCU, UDS) per variant, one kernel call per cycle.
 
-Each variant gets its own :class:`~bench_server.app.BenchServer` without endpoints; their
+Each variant gets its own :class:`~bench_server.station.Station`, without endpoints; their
 plants are the rows of one :class:`~bench_server.plant.kernel.BatchBench`.  A cycle is, for
-every server, the first half of the server's own cycle (:meth:`BenchServer.control`), then
-one kernel call for all plants, then the second half (:meth:`BenchServer.finish`) -- the same
-order and code as ``bench-server run``, on a virtual clock.
+every station, the first half of its cycle (:meth:`Station.control`), then one kernel call
+for all plants, then the second half (:meth:`Station.finish`) -- the same order and code as
+``bench-server run``, on a virtual clock.  The procedure talks to the station through its
+ports only.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
-from bench_server.app import BenchServer
+from bench_server.config.station import station_parts
 from bench_server.plant.kernel import BatchBench
+from bench_server.station import Station
 from bench_server.sweep.overlap import OverlapUpshift, defects_of
 
 if TYPE_CHECKING:
@@ -85,7 +87,8 @@ def run_chunk(
         raise ValueError("the variants of a chunk must have the same defect factors")
     cfg = with_defects(cfg, defects)
     batch = BatchBench(params, n)
-    servers = [BenchServer(cfg, params, _Row(batch, b)) for b in range(n)]
+    parts = station_parts(cfg, params, _Row(batch, 0))  # read the configuration once
+    servers = [Station(replace(parts, plant=_Row(batch, b))) for b in range(n)]
     procs = [
         OverlapUpshift.with_defaults(
             v, from_gear=shift.from_gear, to_gear=shift.to_gear,
@@ -123,7 +126,7 @@ def run_chunk(
             s, p = servers[b], procs[b]
             try:
                 s.plant_done(outs[b], k)
-                s.finish(k)
+                s.finish()
                 p.after_cycle(s)
             except Exception as err:
                 finish(b, f"{type(err).__name__}: {err}")

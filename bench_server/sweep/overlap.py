@@ -36,11 +36,10 @@ import struct
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from bench_server.ecu.tcu import TcuCommand
 from bench_server.plc.program import Fault, Mode
 
 if TYPE_CHECKING:
-    from bench_server.app import BenchServer
+    from bench_server.station import Station
 
 #: name -> (default, low, high); defaults are the smoke plan's (tested)
 PARAMS: dict[str, tuple[float, float, float]] = {
@@ -120,36 +119,39 @@ class OverlapUpshift:
     trace: list[tuple[float, ...]] = field(default_factory=list)
     _c: tuple[int, int] = (0, 0)
     _beat_s: float = 0.0
+    _beat: int = 0
 
     @classmethod
     def with_defaults(cls, given: dict[str, float], **kw: Any) -> OverlapUpshift:
         """Make a variant: the given parameters over the defaults."""
         return cls({k: given.get(k, d) for k, (d, _, _) in PARAMS.items()}, **kw)
 
-    def begin(self, s: BenchServer) -> None:
+    def begin(self, s: Station) -> None:
         """Step 1 (before the first cycle)."""
         v = self.values
-        c = s.plc_in
-        c.power_on = c.pump_on = c.guard_closed = c.drives_enable = True
-        c.estop = c.reset = False
-        c.output_speed_set_rad_s = v["output_speed_rad_s"]
-        c.input_torque_set_nm = v["input_torque_nm"]
+        for name in ("power_on", "pump_on", "guard_closed", "drives_enable"):
+            s.write(name, 1.0)
+        s.write("estop", 0.0)
+        s.write("reset", 0.0)
+        s.write("output_speed_set_rad_s", v["output_speed_rad_s"])
+        s.write("input_torque_set_nm", v["input_torque_nm"])
         self._gear(s, self.from_gear)
-        gears = s.tcu.p.gears
-        off = set(gears[self.from_gear]) - set(gears[self.to_gear])
-        on = set(gears[self.to_gear]) - set(gears[self.from_gear])
+        gears = s.params.train.gears
+        off = set(gears[self.from_gear].elements) - set(gears[self.to_gear].elements)
+        on = set(gears[self.to_gear].elements) - set(gears[self.from_gear].elements)
         names = s.params.train.element_names
         if len(off) == 1 and len(on) == 1:
             self._c = (names.index(off.pop()), names.index(on.pop()))
 
-    def _gear(self, s: BenchServer, gear: str) -> None:
-        els = s.tcu.p.gears[gear]
+    def _gear(self, s: Station, gear: str) -> None:
+        els = s.params.train.gears[gear].elements
         hold = self.values["hold_bar"]
-        s.tcu.manual(TcuCommand(tuple(hold if n in els else 0.0 for n in s.tcu.p.elements)))
+        for n in s.params.train.element_names:
+            s.set_param(f"pressure_bar.{n}", hold if n in els else 0.0)
 
-    def _ask(self, s: BenchServer, req: bytes) -> bytes | None:
+    def _ask(self, s: Station, req: bytes) -> bytes | None:
         """One UDS request; the positive answer, or None with the error recorded."""
-        replies = s.uds.request(req, s.t_s)
+        replies = s.uds_request(req)
         if not replies:
             self.error = f"no answer to {req[:1].hex()}"
             return None
@@ -162,20 +164,21 @@ class OverlapUpshift:
     def _enter(self, phase: str, t: float) -> None:
         self.phase, self.t_phase_s = phase, t
 
-    def _at_speed(self, s: BenchServer) -> bool:
-        if s.plc.mode != Mode.RUNNING:
+    def _at_speed(self, s: Station) -> bool:
+        if s.plc_state()[0] != Mode.RUNNING:
             return False
         target = self.values["output_speed_rad_s"]
         if s.last is None:  # t = 0: the plant was reset rolling at the [start] speed
             return abs(s.inputs.output_speed_set_rad_s - target) < AT_SPEED_RAD_S
         return abs(s.last.w_out_rad_s - target) < AT_SPEED_RAD_S
 
-    def before_cycle(self, s: BenchServer) -> None:
+    def before_cycle(self, s: Station) -> None:
         """Run steps 1-3 and 5: heartbeat, waiting for speed, settling, the shift, after it."""
         t = s.t_s
         if t - self._beat_s >= BEAT_S - 1e-9:
             self._beat_s = t
-            s.plc_in.heartbeat = (s.plc_in.heartbeat + 1) & 0xFFFF
+            self._beat = (self._beat + 1) & 0xFFFF
+            s.write("heartbeat", float(self._beat))
         if self.phase == "start" and self._at_speed(s):
             self._enter("settle", t)
         if self.phase == "settle" and t - self.t_phase_s >= self.values["settle_s"] - 1e-9:
@@ -183,16 +186,16 @@ class OverlapUpshift:
         if self.phase == "after" and t - self.t_phase_s >= AFTER_S - 1e-9:
             self._enter("done", t)
 
-    def _plc_ok(self, s: BenchServer) -> bool:
-        return s.plc.mode == Mode.RUNNING and s.plc.fault == Fault.NONE
+    def _plc_ok(self, s: Station) -> bool:
+        return s.plc_state() == (Mode.RUNNING, Fault.NONE)
 
-    def _shift(self, s: BenchServer) -> None:
+    def _shift(self, s: Station) -> None:
         self._enter("shift", s.t_s)
         self.t_shift_s = s.t_s
         self.plc_ok_at_shift = self._plc_ok(s)
         self.before_nm = s.last.t_out_nm if s.last is not None else 0.0
         self.t_min_nm = self.t_max_nm = self.before_nm
-        s.uds_replies.clear()
+        s.uds_out.clear()
         if self._ask(s, b"\x10\x03") is None:
             return self._abort(s)
         seed = self._ask(s, b"\x27\x01")
@@ -209,10 +212,10 @@ class OverlapUpshift:
         if r[0] == 0x71:  # answered at once
             self._final(s, r)
 
-    def _abort(self, s: BenchServer) -> None:
+    def _abort(self, s: Station) -> None:
         self._enter("done", s.t_s)
 
-    def _final(self, s: BenchServer, r: bytes) -> None:
+    def _final(self, s: Station, r: bytes) -> None:
         if len(r) >= 9:
             status, sync_ms, _tau = struct.unpack(">BHH", r[4:9])
             self.status, self.sync_ms = status, sync_ms
@@ -222,7 +225,7 @@ class OverlapUpshift:
         self._gear(s, self.to_gear)
         self._enter("after", s.t_s)
 
-    def after_cycle(self, s: BenchServer) -> None:
+    def after_cycle(self, s: Station) -> None:
         """Step 4: after each cycle's plant step."""
         out = s.last
         if out is None or self.phase != "shift":
@@ -239,8 +242,8 @@ class OverlapUpshift:
                 (s.t_s - self.t_shift_s, out.pressures_bar[i1], out.pressures_bar[i2], t,
                  out.w_in_rad_s, out.element_torque_nm[i1], out.element_torque_nm[i2])
             )  # fmt: skip
-        while s.uds_replies:
-            r = s.uds_replies.popleft()
+        while s.uds_out:
+            r = s.uds_out.popleft()
             if r[:4] == b"\x71\x01\x02\x01":
                 self._final(s, r)
                 return
@@ -249,7 +252,7 @@ class OverlapUpshift:
                 self._abort(s)
                 return
 
-    def done(self, s: BenchServer) -> bool:
+    def done(self, s: Station) -> bool:
         """Tell whether the variant is over.
 
         Over: its steps done and ``duration_s`` simulated, or ``timeout_s`` reached.
@@ -259,7 +262,7 @@ class OverlapUpshift:
             return t >= self.values["duration_s"]
         return t >= self.values["timeout_s"]
 
-    def result(self, s: BenchServer, index: int) -> dict[str, Any]:
+    def result(self, s: Station, index: int) -> dict[str, Any]:
         """Return the variant's row (:data:`COLUMNS`)."""
         v = self.values
         if self.phase != "done" and not self.error:

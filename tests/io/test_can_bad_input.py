@@ -13,14 +13,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench_server.app import BenchServer, build_matrix, run_server
+from bench_server.app import run_server
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
+from bench_server.config.station import build_matrix
 from bench_server.ecu.tcu import Tcu
 from bench_server.ecu.uds.server import UdsServer
-from bench_server.io.can_endpoint import CanEndpoint
+from bench_server.io.can_endpoint import CanEndpoint, CanKind
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs
+from tests.helpers.bench import HandBench
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -29,12 +31,10 @@ CFG = load_config()
 PARAMS = load_bench_params(CFG)
 
 
-def server_on(channel: str) -> tuple[BenchServer, CanEndpoint, can.BusABC]:
+def server_on(channel: str) -> tuple[HandBench, CanEndpoint, can.BusABC]:
     ep = CanEndpoint("virtual", channel)
     ep.start()
-    srv = BenchServer(
-        CFG, PARAMS, FastBench(PARAMS), can=ep, matrix=build_matrix(CFG, PARAMS, None)
-    )
+    srv = HandBench(CFG, PARAMS, FastBench(PARAMS), can=ep, matrix=build_matrix(CFG, PARAMS, None))
     tester = can.Bus(interface="virtual", channel=channel)
     return srv, ep, tester
 
@@ -56,13 +56,13 @@ def send_all(ep: CanEndpoint, tester: can.BusABC, frames: list[can.Message]) -> 
     wait_until(lambda: ep.counters.rx >= want)
 
 
-def run_cycles(srv: BenchServer, n: int, start: int = 0) -> None:
+def run_cycles(srv: HandBench, n: int, start: int = 0) -> None:
     for k in range(start, start + n):
         srv.cycle(k)
 
 
 def ask_tester_present(
-    srv: BenchServer, ep: CanEndpoint, tester: can.BusABC, k0: int
+    srv: HandBench, ep: CanEndpoint, tester: can.BusABC, k0: int
 ) -> bytes | None:
     """Tester present; the answer within 50 cycles (the virtual bus delivers a send at once)."""
     req = can.Message(
@@ -89,7 +89,7 @@ frames = st.lists(
 _SHARED: dict[str, object] = {}
 
 
-def shared() -> tuple[BenchServer, CanEndpoint, can.BusABC]:
+def shared() -> tuple[HandBench, CanEndpoint, can.BusABC]:
     """One server for all examples: state carried between examples is more adversarial."""
     if not _SHARED:
         srv, ep, tester = server_on(f"fuzz-{uuid.uuid4().hex}")
@@ -106,8 +106,9 @@ def test_random_frames_never_escape_and_uds_keeps_answering(batch: list[tuple[in
         ep, tester, [can.Message(arbitration_id=f, data=d, is_extended_id=False) for f, d in batch]
     )
     run_cycles(srv, 10, k)
-    assert srv.isotp is not None
-    srv.isotp.layer.reset()  # a random first frame may have opened a long reception
+    assert srv.can is not None
+    assert srv.can.isotp is not None
+    srv.can.isotp.layer.reset()  # a random first frame may have opened a long reception
     while tester.recv(0.0) is not None:
         pass
     reply = ask_tester_present(srv, ep, tester, k + 10)
@@ -120,7 +121,7 @@ def test_random_frames_never_escape_and_uds_keeps_answering(batch: list[tuple[in
 @given(payload=st.binary(min_size=0, max_size=64), session=st.sampled_from([0x01, 0x03]))
 def test_random_uds_payloads_get_a_well_formed_answer(payload: bytes, session: int) -> None:
     srv, _ep, _tester = shared()
-    uds = UdsServer(Tcu(srv.tcu.p))
+    uds = UdsServer(Tcu(srv.station.tcu.p))
     uds.request(bytes((0x10, session)), 0.0)
     out = uds.request(payload, 0.0)
     assert len(out) <= 1
@@ -149,8 +150,9 @@ def test_malformed_isotp_is_ignored(data: bytes) -> None:
     try:
         send_all(ep, tester, [can.Message(arbitration_id=0x7E1, data=data, is_extended_id=False)])
         run_cycles(srv, 10)
-        assert srv.isotp is not None
-        srv.isotp.layer.reset()
+        assert srv.can is not None
+        assert srv.can.isotp is not None
+        srv.can.isotp.layer.reset()
         assert ask_tester_present(srv, ep, tester, 10) is not None
     finally:
         tester.shutdown()
@@ -174,17 +176,17 @@ def test_a_failing_listener_stops_the_server(tmp_path) -> None:
             return out
 
     track: dict = {}
-    orig = BenchServer.__post_init__
+    orig = CanKind.attach
 
-    def spy(self: BenchServer) -> None:
-        orig(self)
-        track["server_ep"] = self.can
+    def spy(self: CanKind, bus: CanEndpoint) -> None:
+        orig(self, bus)
+        track["server_ep"] = bus
 
-    BenchServer.__post_init__ = spy  # type: ignore[method-assign]
+    CanKind.attach = spy  # type: ignore[method-assign]
     try:
         result = run_server(cfg, PARAMS, str(tmp_path / "t.bstl"), 5.0, plant=Dying(PARAMS))
     finally:
-        BenchServer.__post_init__ = orig  # type: ignore[method-assign]
+        CanKind.attach = orig  # type: ignore[method-assign]
     assert result.exit_code == 1
     assert "Network is down" in (result.error or "")
     clock = FastBench(PARAMS)  # the cycle whose plant step first passes 0.2 s, then one more

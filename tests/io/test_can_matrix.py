@@ -10,13 +10,14 @@ import can
 import cantools
 import pytest
 
-from bench_server.app import BenchServer, build_matrix
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
 from bench_server.config.server import _default_rx, _default_tx
+from bench_server.config.station import build_matrix
 from bench_server.io.can_endpoint import CanEndpoint
 from bench_server.io.can_matrix import CanMatrix, MatrixError, crc8, encode_command
 from bench_server.plant.kernel import FastBench
+from tests.helpers.bench import HandBench
 
 ROOT = Path(__file__).resolve().parents[2]
 DBC = ROOT / "configs" / "tcu_eol.dbc"
@@ -145,7 +146,7 @@ def test_a_differently_laid_out_dbc_needs_only_configuration(tmp_path: Path) -> 
     params = load_bench_params(cfg, cfg_file)
     ep = CanEndpoint(cfg.can.interface, cfg.can.channel)
     ep.start()
-    srv = BenchServer(
+    srv = HandBench(
         cfg, params, FastBench(params), can=ep, matrix=build_matrix(cfg, params, str(cfg_file))
     )
     bus = can.Bus(interface="virtual", channel=cfg.can.channel)
@@ -194,7 +195,7 @@ def test_a_differently_laid_out_dbc_needs_only_configuration(tmp_path: Path) -> 
         timed_out_at = None
         for k in range(3000, 3200):  # no command frames any more
             cycle(k)
-            if srv.tcu.timed_out:
+            if srv.station.tcu.timed_out:
                 timed_out_at = k
                 break
         after = srv.status()

@@ -21,13 +21,14 @@ import zmq
 import zmq.asyncio
 from asyncua import Client, ua
 
-from bench_server.app import BenchServer
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
+from bench_server.config.plc import load_tag_map
 from bench_server.core.image import DType, ProcessImage, Table, Tag
 from bench_server.io.control import ControlServer
 from bench_server.io.opcua_endpoint import OpcUaEndpoint
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES
+from tests.helpers.bench import HandBench
 from tests.test_app import TwinPlant
 
 ILLEGAL_ADDRESS = 0x02
@@ -139,49 +140,88 @@ def bench_params():
 def test_zmq_set_param_of_an_actual_value_is_an_error_and_of_a_command_applied(
     bench_params: Any,
 ) -> None:
-    server = BenchServer(load_config(), bench_params, TwinPlant([]))
+    server = HandBench(load_config(), bench_params, TwinPlant([]))
     read_only = [f"plc.{n}" for n in VALUE_NAMES]
     assert "plc.heartbeat" not in read_only
     assert "heartbeat" in INPUT_NAMES
-
-    async def scenario() -> list[dict[str, Any]]:
-        ctl = ControlServer("tcp://127.0.0.1:*", server.handle)
-        serving = asyncio.create_task(ctl.serve())
-        stop = asyncio.Event()
-
-        async def cycles() -> None:  # the cycle, run whenever a request waits for it
-            k = 0
-            while not stop.is_set():
-                if server._inbox:
-                    server.cycle(k)
-                    k += 1
-                await asyncio.sleep(0.001)
-
-        cycling = asyncio.create_task(cycles())
-        client = zmq.asyncio.Context.instance().socket(zmq.REQ)
-        client.setsockopt(zmq.LINGER, 0)
-        client.connect(ctl.endpoint)
-        replies = []
-        try:
-            for name in [*read_only, "plc.heartbeat"]:
-                await client.send(
-                    json.dumps({"cmd": "set_param", "name": name, "value": 3}).encode()
-                )
-                replies.append(json.loads(await asyncio.wait_for(client.recv(), 10)))
-        finally:
-            client.close(0)
-            stop.set()
-            serving.cancel()
-            await asyncio.gather(cycling, serving, return_exceptions=True)
-            ctl.close()
-        return replies
-
-    mode_before, fault_before = server.plc.mode, server.plc.fault
-    replies = asyncio.run(scenario())
+    mode_before, fault_before = server.station.plc.mode, server.station.plc.fault
+    replies = asyncio.run(_ask(server, [(name, 3) for name in [*read_only, "plc.heartbeat"]]))
     for name, reply in zip(read_only, replies[:-1], strict=True):
         assert reply["ok"] is False, name
         assert repr(name) in reply["error"]
-    assert (server.plc.mode, server.plc.fault) == (mode_before, fault_before)
+    assert (server.station.plc.mode, server.station.plc.fault) == (mode_before, fault_before)
     assert replies[-1]["ok"] is True
     assert replies[-1]["result"]["plc"]["commands"]["heartbeat"] == 3
-    assert server.plc_in.heartbeat == 3
+    assert server.station.plc_in.heartbeat == 3
+
+
+def test_zmq_set_param_refuses_what_the_fieldbus_refuses_naming_the_range(
+    bench_params: Any,
+) -> None:
+    """The tag map's ranges (and a uint16's) hold for the control socket as for Modbus."""
+    server = HandBench(load_config(), bench_params, TwinPlant([]))
+    tags = {t.name: t for t in load_tag_map()}
+    speed, torque = tags["output_speed_set_rad_s"], tags["input_torque_set_nm"]
+    assert (speed.minimum, speed.maximum, torque.minimum, torque.maximum) == (0, 600, -400, 400)
+    assert tags["heartbeat"].dtype == DType.UINT16
+    before = dict(vars(server.station.plc_in))
+    bad = [
+        ("output_speed_rad_s", 5000.0, "output_speed_rad_s needs a number in [0, 600] rad/s"),
+        ("input_torque_nm", 1e6, "input_torque_nm needs a number in [-400, 400] N*m"),
+        (
+            "plc.input_torque_set_nm",
+            -401.0,
+            "plc.input_torque_set_nm needs a number in [-400, 400]",
+        ),
+        ("plc.heartbeat", -5, "plc.heartbeat needs an integer in [0, 65535]"),
+        ("plc.heartbeat", 70000, "plc.heartbeat needs an integer in [0, 65535]"),
+        ("plc.heartbeat", 2.5, "plc.heartbeat needs an integer in [0, 65535]"),
+        ("pressure_bar.K81", 17.0, "pressure_bar.K81 needs a number in [0, 16] bar"),
+    ]
+    good = [("output_speed_rad_s", 600.0), ("input_torque_nm", -400.0), ("plc.heartbeat", 65535)]
+    replies = asyncio.run(_ask(server, [(n, v) for n, v, _ in bad] + good))
+    for (name, value, why), reply in zip(bad, replies, strict=False):
+        assert reply["ok"] is False, (name, value)
+        assert reply["error"].startswith(why), reply["error"]
+    assert all(r["ok"] for r in replies[len(bad) :])
+    after = dict(vars(server.station.plc_in))
+    assert after == {
+        **before,
+        "output_speed_set_rad_s": 600.0,
+        "input_torque_set_nm": -400.0,
+        "heartbeat": 65535,
+    }
+
+
+async def _ask(server: HandBench, writes: list[tuple[str, Any]]) -> list[dict[str, Any]]:
+    """Send ``set_param`` requests over a real control socket; the cycle applies them."""
+    ctl = ControlServer("tcp://127.0.0.1:*", server.control.handle)
+    serving = asyncio.create_task(ctl.serve())
+    stop = asyncio.Event()
+
+    async def cycles() -> None:  # the cycle, run whenever a request waits for it
+        k = 0
+        while not stop.is_set():
+            if server.control._inbox:
+                server.cycle(k)
+                k += 1
+            await asyncio.sleep(0.001)
+
+    cycling = asyncio.create_task(cycles())
+    client = zmq.asyncio.Context.instance().socket(zmq.REQ)
+    client.setsockopt(zmq.LINGER, 0)
+    client.connect(ctl.endpoint)
+    replies = []
+    try:
+        for name, value in writes:
+            await client.send(
+                json.dumps({"cmd": "set_param", "name": name, "value": value}).encode()
+            )
+            replies.append(json.loads(await asyncio.wait_for(client.recv(), 10)))
+    finally:
+        client.close(0)
+        stop.set()
+        serving.cancel()
+        await asyncio.gather(cycling, serving, return_exceptions=True)
+        ctl.close()
+    return replies

@@ -97,9 +97,9 @@ def test_the_server_refuses_names_the_plc_does_not_have(
 
 
 def test_the_shipped_map_serves_every_element_pressure() -> None:
-    from bench_server.app import build_image
     from bench_server.config import load_config
     from bench_server.config.plant import load_bench_params
+    from bench_server.config.station import build_image
 
     cfg = load_config()
     params = load_bench_params(cfg)

@@ -33,6 +33,14 @@ if TYPE_CHECKING:
 
 ROOT = Path(__file__).resolve().parents[2]
 DEADLINE_S = 120.0  # generous: only a hung server reaches it
+DMA_OFF = "--no-dma-latency or runtime.realtime.cpu_dma_latency = false turns it off"
+#: the default: held where /dev/cpu_dma_latency may be written, else refused with the reason
+DMA_DEFAULT = (
+    f"yes held at 0 us (deep C-states off while running; {DMA_OFF})"
+    if os.access("/dev/cpu_dma_latency", os.W_OK)
+    else "no  failed: Permission denied; needs write access to /dev/cpu_dma_latency (root); "
+    + DMA_OFF
+)
 REPORTED = ("sched_fifo", "cpu_affinity", "mlock", "timer_slack", "cpu_dma_latency")
 as_root = pytest.mark.skipif(os.geteuid() != 0, reason="not root: the options need privileges")
 
@@ -112,7 +120,7 @@ def _holds(pid: int, path: str) -> bool:
     ("options", "loop"),
     [((), "uvloop"), (("--loop", "uvloop"), "uvloop"), (("--loop", "asyncio"), "asyncio")],
 )
-def test_all_off_by_default_and_the_event_loop(
+def test_defaults_only_dma_latency_held_and_the_event_loop(
     server: Callable[..., subprocess.Popen[str]], options: tuple[str, ...], loop: str
 ) -> None:
     proc = server("--duration", "0.2", *options)
@@ -122,10 +130,20 @@ def test_all_off_by_default_and_the_event_loop(
         "cpu_affinity": "no  off",
         "mlock": "no  off",
         "timer_slack": "no  off (kernel default 50 us)",
-        "cpu_dma_latency": "no  off",
+        "cpu_dma_latency": DMA_DEFAULT,
         "spin_margin": "no  off",
         "event_loop": f"yes {loop}",
     }
+    out, err = proc.communicate(timeout=DEADLINE_S)
+    assert proc.returncode == 0, err
+    assert "stopped after 200 cycles" in out
+
+
+def test_no_dma_latency_turns_the_default_hold_off(
+    server: Callable[..., subprocess.Popen[str]],
+) -> None:
+    proc = server("--duration", "0.2", "--no-dma-latency")
+    assert _report(proc)["cpu_dma_latency"] == "no  off (--dma-latency holds it at 0)"
     out, err = proc.communicate(timeout=DEADLINE_S)
     assert proc.returncode == 0, err
     assert "stopped after 200 cycles" in out
@@ -176,7 +194,7 @@ def test_privileged_options_take_effect(
         "cpu_affinity": f"yes pinned to [{cpu}]",
         "mlock": "yes all pages locked",
         "timer_slack": "yes 1 ns" if slack == 1 else f"yes {slack} ns in effect (requested 1 ns)",
-        "cpu_dma_latency": "yes held at 0 us",
+        "cpu_dma_latency": f"yes held at 0 us (deep C-states off while running; {DMA_OFF})",
         "spin_margin": "yes busy-wait before deadlines",
     }
     pid = proc.pid  # what the kernel says about the running server
@@ -209,7 +227,10 @@ def test_timer_slack_without_fifo_and_the_spin_margin_ignored(
     rep = _report(proc)
     assert rep["sched_fifo"] == "no  off (SCHED_OTHER)"
     assert rep["timer_slack"] == "yes 1 ns"
-    assert rep["spin_margin"] == "no  ignored: only safe under SCHED_FIFO (TIMING.md 4)"
+    assert (
+        rep["spin_margin"]
+        == "no  ignored: only safe under SCHED_FIFO (a spinning task can be preempted)"
+    )
     assert int(Path(f"/proc/{proc.pid}/timerslack_ns").read_text()) == 1
     assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
     _stop(proc, rep["control"].split()[-1])
@@ -260,8 +281,8 @@ def test_without_capabilities_fifo_and_mlock_are_refused_clearly(
         "(CAP_IPC_LOCK) or RLIMIT_MEMLOCK above the process size (now 0 kB)" in lines
     )
     assert (
-        "bench-server:   spin_margin      no  ignored: only safe under SCHED_FIFO (TIMING.md 4)"
-        in lines
+        "bench-server:   spin_margin      no  ignored: only safe under SCHED_FIFO "
+        "(a spinning task can be preempted)" in lines
     )
     assert "stopped after 200 cycles" in proc.stdout
 
@@ -302,9 +323,12 @@ def test_as_nobody_every_privileged_option_is_refused_clearly() -> None:
     )
     assert rep["cpu_dma_latency"] == (
         False,
-        "failed: Permission denied; needs write access to /dev/cpu_dma_latency (root)",
+        f"failed: Permission denied; needs write access to /dev/cpu_dma_latency (root); {DMA_OFF}",
     )
-    assert rep["spin_margin"] == (False, "ignored: only safe under SCHED_FIFO (TIMING.md 4)")
+    assert rep["spin_margin"] == (
+        False,
+        "ignored: only safe under SCHED_FIFO (a spinning task can be preempted)",
+    )
 
 
 @pytest.mark.parametrize(

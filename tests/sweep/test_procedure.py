@@ -11,11 +11,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bench_server.app import BenchServer
 from bench_server.config.loader import load_config
 from bench_server.config.plant import load_bench_params
+from bench_server.config.station import station_parts
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs
+from bench_server.station import Station
 from bench_server.sweep.batch import Shift, run_chunk
 from bench_server.sweep.overlap import PARAMS, OverlapUpshift
 
@@ -30,7 +31,7 @@ def bench() -> tuple[Any, Any]:
 
 def single(cfg: Any, params: Any, values: dict[str, float], **kw: Any) -> dict[str, Any]:
     """One variant on one server stepped by its own ``cycle`` (as ``bench-server run``)."""
-    s = BenchServer(cfg, params, FastBench(params))
+    s = Station(station_parts(cfg, params, FastBench(params)))
     p = OverlapUpshift.with_defaults(values, **{"key_mask": cfg.uds.key_mask, **kw})
     p.begin(s)
     k = 0

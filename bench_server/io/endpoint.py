@@ -1,0 +1,141 @@
+"""One interface for every endpoint, and the registry of endpoint kinds.
+
+An endpoint connects the station to the outside world (a bus, a TCP server, a socket, a file).
+It is opened once before the first cycle, then in every cycle it *drains* what arrived into
+the station's in-ports (before the station steps) and *emits* what the station produced
+(after it stepped); it reports its counters (``status``) and one line of what it serves
+(``describe``), and it is closed once, in reverse order of opening.
+
+Adding an endpoint kind is one module with a ``make(ctx)`` factory and one entry in
+:data:`KINDS`.  The registry names modules, not objects, so that a kind that is switched off
+costs no import (OPC UA's library alone takes over a second to import).
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from bench_server.config.schema import BenchConfig
+    from bench_server.plant.bench import BenchParams
+    from bench_server.station import Station
+
+
+class Endpoint:
+    """Base of all endpoints; every hook but :meth:`describe` may be left as it is.
+
+    :attr name: the kind's name in the start-up report (``can``, ``modbus``, ...).
+    :attr status_path: where :meth:`status` goes in the ``status`` reply (dict keys).
+    """
+
+    name: str = "endpoint"
+    status_path: tuple[str, ...] = ()
+
+    async def open(self) -> None:
+        """Bind, listen or start (before the first cycle).
+
+        :raises ConfigError: naming the configuration field that cannot be served.
+        """
+
+    def drain(self, station: Station) -> None:
+        """Put what arrived since the last cycle into the station's in-ports."""
+
+    def emit(self, station: Station, k: int) -> None:
+        """Take what the station produced in cycle ``k`` from its out-ports."""
+
+    def status(self) -> dict[str, Any] | None:
+        """Counters for the ``status`` reply (None: nothing to report)."""
+        return None
+
+    def describe(self) -> str:
+        """One line: what it serves where (for the start-up report and the ready line)."""
+        return self.name
+
+    async def close(self) -> None:
+        """Release everything (idempotent, never raises for a peer that went away)."""
+
+
+class FieldbusKind(Endpoint):
+    """A server of the process image (Modbus, OPC UA).
+
+    Its accepted writes, already checked against their tags, go to the PLC's commands.
+
+    :attr server: the protocol server, with ``drain()`` (the accepted ``(tag, value)``
+        writes), ``status()`` and ``close()``; set by :meth:`open`.
+    """
+
+    server: Any = None
+
+    def drain(self, station: Station) -> None:
+        """Return the accepted writes since the last cycle, in order, to the PLC's commands."""
+        for tag, v in self.server.drain():
+            station.write(tag, v)
+
+    def status(self) -> dict[str, Any] | None:
+        """Return the server's counters."""
+        return self.server.status() if self.server is not None else None
+
+    async def close(self) -> None:
+        """Stop serving."""
+        if self.server is not None:
+            await self.server.close()
+
+
+@dataclass
+class EndpointContext:
+    """What an endpoint factory may use: configuration, the station and runtime hooks.
+
+    :attr stop: stops the server (after the current cycle).
+    :attr full_status: the whole ``status`` reply (runtime, station and endpoints).
+    :attr timing: the timing record of the cycle that just ran (None before the first).
+    :attr opened: the endpoints opened so far, by name (a later kind may use an earlier one).
+    """
+
+    cfg: BenchConfig
+    params: BenchParams
+    station: Station
+    config_path: str | None
+    stop: Callable[[], None]
+    full_status: Callable[[], dict[str, Any]]
+    timing: Callable[[], Any] = lambda: None
+    opened: dict[str, Endpoint] = field(default_factory=dict)
+
+
+#: endpoint kinds in the order they are opened and drained: name -> module with ``make(ctx)``
+KINDS: dict[str, str] = {
+    "can": "bench_server.io.can_endpoint",
+    "socketcand": "bench_server.io.socketcand",
+    "control": "bench_server.io.control",
+    "modbus": "bench_server.io.modbus_endpoint",
+    "opcua": "bench_server.io.opcua_endpoint",
+    "telemetry": "bench_server.io.telemetry",
+    "record": "bench_server.io.recorder",
+}
+
+
+def enabled(cfg: BenchConfig) -> list[str]:
+    """Return the kinds the configuration switches on, in registry order."""
+    on = {
+        "can": cfg.can.enabled,
+        "socketcand": cfg.can.enabled and cfg.socketcand.enabled,
+        "control": cfg.control.enabled,
+        "modbus": cfg.modbus.enabled,
+        "opcua": cfg.opcua.enabled,
+        "telemetry": cfg.telemetry.enabled,
+        "record": cfg.record.dir is not None,
+    }
+    return [k for k in KINDS if on[k]]
+
+
+def make(kind: str, ctx: EndpointContext) -> Endpoint:
+    """Build (not yet open) the endpoint of ``kind``; imports its module only now.
+
+    :raises ConfigError: if the configuration of that kind cannot be served.
+    """
+    module = importlib.import_module(KINDS[kind])
+    ep: Endpoint = module.make(ctx)
+    return ep
