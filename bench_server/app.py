@@ -3,7 +3,7 @@
 Nothing here computes anything of the bench.  :func:`run_server` builds the
 :class:`~bench_server.station.Station` (parts from :mod:`bench_server.config.station`), opens
 the configured endpoints (:mod:`bench_server.io.endpoint`) under a
-:class:`~bench_server.runtime.supervisor.Supervisor`, and only then starts the cycle's clock,
+:class:`~bench_server.io.supervisor.Supervisor`, and only then starts the cycle's clock,
 so that the first cycle is on time.  Per cycle: every endpoint drains into the station, the
 station steps, every endpoint emits.
 """
@@ -21,13 +21,13 @@ from typing import TYPE_CHECKING, Any
 
 from bench_server.config.station import build_matrix, station_parts
 from bench_server.io import endpoint
+from bench_server.io.supervisor import Supervisor
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs
 from bench_server.runtime import realtime
 from bench_server.runtime.clock import MonotonicClock
 from bench_server.runtime.cycle import CycleRunner, drive
 from bench_server.runtime.schedule import Schedule
-from bench_server.runtime.supervisor import Supervisor
 from bench_server.runtime.timerfd import open_timer
 from bench_server.runtime.timing_log import TimingLog, summary
 from bench_server.station import Station
@@ -152,7 +152,7 @@ async def _serve(
         async with Supervisor(grace_s=2.0) as sup:
             run = Run(station, sup)
             ctx = endpoint.EndpointContext(
-                cfg, params, station, config_path, run.stop, run.status, run.timing
+                cfg, station, config_path, run.stop, run.status, run.timing
             )
             for kind in endpoint.enabled(cfg):
                 ep = endpoint.make(kind, ctx)

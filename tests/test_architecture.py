@@ -63,7 +63,9 @@ def _imports(path: Path) -> set[str]:
 _BS = "bench_server."
 LAYER_RULES = [
     ("runtime", tuple(_BS + m for m in ("plant", "io", "plc", "ecu", "config"))),
-    ("io", tuple(_BS + m for m in ("plant", "plc", "ecu", "runtime", "config"))),
+    # io may name the configuration (its endpoint sections, the control request schemas)
+    ("io", tuple(_BS + m for m in ("plant", "plc", "ecu", "runtime"))),
+    ("station", tuple(_BS + m for m in ("io", "runtime", "config"))),
 ]
 
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Run a command inside a QEMU guest whose kernel has SocketCAN, with a real ``vcan0``.
 
-The host kernel here has no CAN.  Recipe (ECOSYSTEM.md section 1):
+The host kernel here has no CAN.  Recipe (docs/protocols.md):
 
 * Debian's kernel package (``linux-image-amd64``'s dependency) is fetched with
   ``apt-get download`` and unpacked with ``dpkg -x`` into ``.cache/vcan-vm/``;
@@ -205,7 +205,7 @@ def initramfs(mods: Path, work: Path) -> bytes:
 
 
 def accel() -> list[str]:
-    """KVM where a real KVM module is loaded, TCG otherwise (ECOSYSTEM.md 1)."""
+    """KVM where a real KVM module is loaded, TCG otherwise (docs/protocols.md)."""
     mods = Path("/proc/modules").read_text() if Path("/proc/modules").exists() else ""
     if Path("/dev/kvm").exists() and ("kvm_intel" in mods or "kvm_amd" in mods):
         return ["-enable-kvm", "-cpu", "host"]

@@ -3,7 +3,7 @@
 The full server loop runs in this process (plant stepping, telemetry to a subscriber in a
 second process, control socket), while Debian's ``cyclictest`` (rt-tests) runs alongside at
 the same period and policy.  Both report wake-up latency = actual wake - absolute deadline.
-Absolute numbers move between runs and machines (TIMING.md); the ratio within one run is
+Absolute numbers move between runs and machines (docs/timing.md); the ratio within one run is
 the figure of merit: goal ``ratio_p99 <= 1.5`` and ``ratio_p999 <= 2``.
 
 Note: cyclictest holds ``/dev/cpu_dma_latency`` at 0 while it runs, for the whole machine,

@@ -4,7 +4,7 @@ Every model forbids unknown keys and is frozen.  Single-field limits (positive m
 ...) are pydantic constraints; the physics that ties several fields together (plateau order,
 hysteresis order, the kpki non-oscillation bound, explicit-Euler stability) is checked by
 :func:`bench_server.config.checks.physics_errors` so that every error can name its field.
-Defaults are the values of DOMAIN.md 5.5 and the paper's friction set-up.
+Defaults are the values of docs/configuration.md and the paper's friction set-up.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class ValveConfig(_Model):
 
 
 class ActuatorConfig(_Model):
-    """Hydraulic clutch actuator (paper 2.1); defaults from DOMAIN.md 5.5."""
+    """Hydraulic clutch actuator (paper 2.1); defaults in docs/configuration.md."""
 
     p_base_bar: float = Field(0.2, ge=0.0, description="base pressure p_b of state S1 (bar)")
     p_rs_apply_bar: float = Field(
@@ -124,7 +124,7 @@ class KpkiConfig(_Model):
 
 
 class FrictionBenchmarkConfig(_Model):
-    """Haessig-Friedland mass-spring stick-slip set-up (paper Fig. 9, DOMAIN.md 3.2)."""
+    """Haessig-Friedland mass-spring stick-slip set-up (paper Fig. 9, docs/configuration.md)."""
 
     mass_kg: float = Field(0.1, gt=0.0, description="sliding mass m (kg)")
     spring_n_m: float = Field(100.0, gt=0.0, description="spring stiffness c (N/m)")

@@ -9,7 +9,6 @@ configuration.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,7 +21,7 @@ from bench_server.ecu.uds.server import UdsParams
 from bench_server.io.can_matrix import CanMatrix, MatrixError
 from bench_server.plant.defects import Defect
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, PlcInputs, PlcParams
-from bench_server.station.station import StationParts, plant_value_names
+from bench_server.station.parts import StartState, StationParts, plant_value_names
 
 if TYPE_CHECKING:
     from bench_server.config.schema import BenchConfig
@@ -37,18 +36,6 @@ TX_NAMES = (
     "w_in_rpm", "w_out_rpm", "w_int_rpm", "gear", "pump", "command_timeout", "eol_mode",
     "session", "dtc_count", "pressure_bar.*", "state.*",
 )  # fmt: skip
-
-
-@dataclass(frozen=True, slots=True)
-class StartState:
-    """The ``[start]`` state of the bench (and what a gear name means in pressures)."""
-
-    gear: str | None
-    output_speed_rad_s: float
-    hold_pressure_bar: float
-    pump_on: bool
-    drives_enabled: bool
-    input_torque_nm: float
 
 
 def tcu_params(cfg: BenchConfig, params: BenchParams) -> TcuParams:

@@ -84,7 +84,7 @@ class MuTableConfig(_Model):
 
 
 class ShiftElementConfig(_Model):
-    """Physics of one shift element (geometry estimates of DOMAIN.md 5.5)."""
+    """Physics of one shift element (geometry estimates of docs/configuration.md)."""
 
     n_surfaces: int = Field(gt=0, description="friction surfaces N")
     r_inner_m: float = Field(gt=0.0, description="inner lining radius r_i (m)")

@@ -1,7 +1,7 @@
 """The overlapping gearshift of paper section 3 and its sleep-time study.
 
 Five steps (paper Fig. 13) on a single-swap upshift, default 3 -> 4 (off-going C1 = K81,
-on-coming C2 = K27, DOMAIN.md 1.5), at constant output speed and constant input torque:
+on-coming C2 = K27, docs/configuration.md), at constant output speed and constant input torque:
 
 I   initialise: rolling in the old gear, ``settle_s``;
 II  activate C2 at ``shift_pressure_bar``;

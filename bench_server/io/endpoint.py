@@ -21,7 +21,6 @@ if TYPE_CHECKING:
     from collections.abc import Callable
 
     from bench_server.config.schema import BenchConfig
-    from bench_server.plant.bench import BenchParams
     from bench_server.station import Station
 
 
@@ -96,7 +95,6 @@ class EndpointContext:
     """
 
     cfg: BenchConfig
-    params: BenchParams
     station: Station
     config_path: str | None
     stop: Callable[[], None]

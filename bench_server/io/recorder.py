@@ -29,8 +29,6 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
     from bench_server.io.endpoint import EndpointContext
-    from bench_server.plant.bench import BenchParams
-    from bench_server.plant.ports import PlantOutputs
     from bench_server.station import Station
 
 CHUNK = 1000
@@ -149,22 +147,23 @@ class Recorder:
 _PER_ELEMENT = ("pressures_bar", "slip_rad_s", "element_torque_nm", "actuator_states")
 
 
-def record_channels(signals: tuple[str, ...], params: BenchParams) -> list[tuple[str, str]]:
+def record_channels(
+    signals: tuple[str, ...], elements: Sequence[str], shafts: Sequence[str]
+) -> list[tuple[str, str]]:
     """MF4 channel names and units: one per scalar signal, one per element/shaft otherwise."""
-    tr = params.train
     out = []
     for sig in signals:
         unit = unit_of(sig)
         if sig == "shaft_speeds_rad_s":
-            out += [(f"{sig}.{n}", unit) for n in tr.shaft_names]
+            out += [(f"{sig}.{n}", unit) for n in shafts]
         elif sig in _PER_ELEMENT:
-            out += [(f"{sig}.{n}", unit) for n in tr.element_names]
+            out += [(f"{sig}.{n}", unit) for n in elements]
         else:
             out.append((sig, unit))
     return out
 
 
-def record_values(signals: tuple[str, ...], out: PlantOutputs) -> list[float]:
+def record_values(signals: tuple[str, ...], out: Any) -> list[float]:
     """One row of :func:`record_channels` values (actuator states S1..S4 as 1..4)."""
     row: list[float] = []
     for sig in signals:
@@ -187,7 +186,7 @@ class RecordKind(Endpoint):
     def __init__(self, ctx: EndpointContext) -> None:
         """Keep the configuration and the CAN endpoint to tap; files open in :meth:`open`."""
         self._cfg = ctx.cfg.record
-        self._params = ctx.params
+        self._train = ctx.station.params.train
         self._can = ctx.opened.get("can")
         self.recorder: Recorder | None = None
         self._cycles = 0
@@ -197,7 +196,9 @@ class RecordKind(Endpoint):
         rc = self._cfg
         assert rc.dir is not None
         try:
-            self.recorder = Recorder(rc.dir, record_channels(rc.signals, self._params), rc.can)
+            tr = self._train
+            channels = record_channels(rc.signals, tr.element_names, tr.shaft_names)
+            self.recorder = Recorder(rc.dir, channels, rc.can)
         except OSError as err:
             raise ConfigError("configuration", "record.dir", str(err)) from err
         bus = getattr(self._can, "bus", None)

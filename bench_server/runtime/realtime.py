@@ -4,7 +4,7 @@ Options (all off by default): SCHED_FIFO priority, CPU affinity, ``mlockall``, t
 (``prctl(PR_SET_TIMERSLACK)``), ``/dev/cpu_dma_latency`` = 0, and a spin margin before each
 deadline.  Each returns an :class:`OptionReport`; nothing fails silently.  The spin margin is
 only honoured under SCHED_FIFO: under SCHED_OTHER a spinning process loses its wake-up
-preemption and waits out whole scheduler ticks (TIMING.md point 4).
+preemption and waits out whole scheduler ticks (docs/timing.md).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Linux timerfd with absolute CLOCK_MONOTONIC expiries, through ctypes.
 
 Python 3.11 has no ``os.timerfd_create``.  A timerfd registered with ``loop.add_reader`` wakes
-the event loop within tens of microseconds (TIMING.md), where asyncio's own timers are
+the event loop within tens of microseconds (docs/timing.md), where asyncio's own timers are
 millisecond-grained.  :func:`open_timer` returns ``None`` where timerfd is unavailable (not
 Linux, no libc), and the caller falls back to ``loop.call_at`` and says so.
 """

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from bench_server.core.errors import PlantDivergedError
@@ -44,63 +44,12 @@ from bench_server.plant.defects import Defect
 from bench_server.plant.defects import apply as apply_defects
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, Fault, Mode, Plc, PlcInputs
+from bench_server.station.parts import PLC_ALIASES, plant_value_names
 from bench_server.station.requests import InjectFault, Pause, Request, Reset, Resume, SetParam
 
 if TYPE_CHECKING:
-    from bench_server.config.station import StartState
     from bench_server.core.image import ProcessImage
-    from bench_server.core.signals import Catalog
-    from bench_server.ecu.tcu import TcuParams
-    from bench_server.ecu.uds.server import UdsParams
-    from bench_server.io.can_matrix import CanMatrix
-    from bench_server.plant.bench import BenchParams
-    from bench_server.plc.program import PlcParams
-
-#: control ``set_param`` names kept from before the PLC, now PLC commands
-PLC_ALIASES = {
-    "input_torque_nm": "input_torque_set_nm",
-    "output_speed_rad_s": "output_speed_set_rad_s",
-    "pump_on": "pump_on",
-    "drives_enabled": "drives_enable",
-}
-
-
-def plant_value_names(params: BenchParams) -> dict[str, tuple[str, int]]:
-    """Measured plant values: name -> (``PlantOutputs`` field, index; -1 for scalars).
-
-    Per element: ``pressure_bar.<el>``, ``slip_rad_s.<el>``, ``element_torque_nm.<el>``; per
-    shaft: ``shaft_speed_rad_s.<shaft>``.
-    """
-    tr = params.train
-    out: dict[str, tuple[str, int]] = {
-        "loss_power_w": ("loss_power_w", -1),
-        "sim_time_s": ("t_s", -1),
-    }
-    for i, el in enumerate(tr.element_names):
-        out[f"pressure_bar.{el}"] = ("pressures_bar", i)
-        out[f"slip_rad_s.{el}"] = ("slip_rad_s", i)
-        out[f"element_torque_nm.{el}"] = ("element_torque_nm", i)
-    for i, sh in enumerate(tr.shaft_names):
-        out[f"shaft_speed_rad_s.{sh}"] = ("shaft_speeds_rad_s", i)
-    return out
-
-
-@dataclass(frozen=True)
-class StationParts:
-    """What a station is made of, built from configuration by :mod:`bench_server.config`."""
-
-    params: BenchParams
-    plant: Any
-    tcu: TcuParams
-    uds: UdsParams
-    plc: PlcParams
-    start: StartState
-    catalog: Catalog
-    oil_ambient_c: float = 40.0
-    intermediate_shaft: str = ""
-    matrix: CanMatrix | None = None
-    image: ProcessImage | None = None
-    defects: tuple[Defect, ...] = ()
+    from bench_server.station.parts import StationParts
 
 
 class Station:

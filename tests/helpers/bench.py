@@ -15,8 +15,8 @@ from bench_server.config.station import station_parts
 from bench_server.io.can_endpoint import CanKind
 from bench_server.io.control import ControlKind
 from bench_server.io.endpoint import EndpointContext
+from bench_server.io.supervisor import Supervisor
 from bench_server.io.telemetry import TelemetryKind
-from bench_server.runtime.supervisor import Supervisor
 from bench_server.station import Station
 
 if TYPE_CHECKING:
@@ -42,7 +42,7 @@ class HandBench(Run):
         station = Station(station_parts(cfg, params, plant, None, matrix, image))
         super().__init__(station, Supervisor())
         self.stopped = False
-        ctx = EndpointContext(cfg, params, station, None, self._stopped, self.status, self.timing)
+        ctx = EndpointContext(cfg, station, None, self._stopped, self.status, self.timing)
         self.can: CanKind | None = None
         if can is not None:
             self.can = CanKind(ctx)

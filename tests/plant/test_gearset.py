@@ -26,7 +26,7 @@ EXACT = {
     "7": Fraction(58781, 67944), "8": Fraction(43, 60), "9": Fraction(52675, 87576),
     "R": Fraction(-6125, 1242),
 }  # fmt: skip
-SHARES = {  # DOMAIN.md 1.4, |element torque| per unit input torque
+SHARES = {  # docs/configuration.md, |element torque| per unit input torque
     "1": {"B05": 0.651, "B06": 3.852, "K38": 3.130},
     "2": {"B06": 2.333, "K81": 1.000, "K38": 1.000},
     "3": {"B05": 0.306, "B06": 1.620, "K81": 1.469},
