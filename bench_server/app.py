@@ -159,6 +159,8 @@ async def _serve(
                 await sup.start(ep)
                 ctx.opened[kind] = ep
                 options[kind] = {"effective": True, "detail": ep.describe()}
+            report(options)
+            ready(sup.describe())
             # every endpoint is up: only now the clock starts, so the first cycle is on time
             clock = MonotonicClock()
             period = round(params.cycle_s * 1e9)
@@ -179,8 +181,6 @@ async def _serve(
             )  # fmt: skip
             if run._stop_early:
                 run.runner.stop()
-            report(options)
-            ready(sup.describe())
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.add_signal_handler(sig, run.stop)
             run.t_start_ns = clock.now_ns()

@@ -7,6 +7,8 @@ from typing import Any
 
 import zmq
 
+from bench_server.core.errors import BenchError
+
 
 def free_port() -> int:
     """Return a TCP port that is free on 127.0.0.1 right now."""
@@ -28,5 +30,5 @@ def control(endpoint: str, cmd: dict[str, Any], timeout_s: float = 10.0) -> dict
     finally:
         req.close(0)
     if not isinstance(rep, dict):
-        raise TypeError(f"control reply is not an object: {rep!r}")
+        raise BenchError(f"control reply is not an object: {rep!r}")
     return rep

@@ -13,6 +13,7 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any
 
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.friction import EventFriction, KpkiFriction, TanhFriction
 from bench_server.plant.hydraulics import ClutchActuator
 from bench_server.plant.lookup import LookupTable
@@ -87,7 +88,7 @@ def _time(fn: Callable[[], None], steps: int, repeat: int) -> dict[str, float]:
 def run(steps: int = 100_000, repeat: int = 7) -> dict[str, Any]:
     """Time each component; return a JSON-able dict."""
     if steps <= 0 or repeat <= 0:
-        raise ValueError("steps and repeat must be positive")
+        raise BenchValueError("steps and repeat must be positive")
     comps = {
         "actuator": _actuator_run(steps),
         "kpki_friction": _friction_run("kpki", steps),

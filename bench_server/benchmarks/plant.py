@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.hydraulics import valve_command_for
 from bench_server.plant.kernel import BatchBench, FastBench
 from bench_server.plant.ports import PlantInputs
@@ -50,7 +51,7 @@ def run(
 ) -> dict[str, Any]:
     """Time the scenario on one bench and on a batch; return a JSON-able dict."""
     if seconds <= 0.0 or batch < 1 or repeat < 1:
-        raise ValueError("seconds, batch and repeat must be positive")
+        raise BenchValueError("seconds, batch and repeat must be positive")
     cmd1 = schedule(params, seconds)
     nc = cmd1.shape[0]
 

@@ -120,7 +120,6 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
     )
     notes: list[str] = []
     cyclic = shutil.which("cyclictest")
-    ct_proc = None
     cycles = round(seconds / params.cycle_s)
     if cyclic is None:
         notes.append("cyclictest not found (install rt-tests): comparison skipped")
@@ -132,12 +131,23 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
             argv += ["--policy=other"]
         if cfg.runtime.realtime.mlock:
             argv.append("-m")
-        ct_proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    procs: list[subprocess.Popen[str]] = []
+
+    def start_cyclictest(_endpoints: dict[str, str]) -> None:
+        # when the server is ready: both measure the same seconds
+        procs.append(
+            subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        )
+
     sub = _subscriber(f"tcp://127.0.0.1:{port}", seconds + 15.0)
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "timing.bstl")
         options: dict[str, Any] = {}
-        result = run_server(cfg, params, log, seconds, options.update)
+        result = run_server(
+            cfg, params, log, seconds, options.update,
+            ready=start_cyclictest if cyclic is not None else None,
+        )  # fmt: skip
+        ct_proc = procs[0] if procs else None
         header, recs = read_log(log)
     lat = percentiles_us(recs["latency_ns"])
     server = {

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from bench_server.core.errors import BenchValueError
 from bench_server.station import requests as station_requests
 
 if TYPE_CHECKING:
@@ -83,13 +84,13 @@ def parse_request(raw: bytes) -> Request:
     try:
         data = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"not a JSON request: {err}") from err
+        raise BenchValueError(f"not a JSON request: {err}") from err
     try:
         model = _ADAPTER.validate_python(data)
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "request"
-        raise ValueError(f"{where}: {first['msg']}") from err
+        raise BenchValueError(f"{where}: {first['msg']}") from err
     kind = getattr(station_requests, type(model).__name__)
     req: Request = kind(**model.model_dump())
     return req

@@ -29,6 +29,7 @@ from bench_server.config.server import (
     UdsConfig,
     UutConfig,
 )
+from bench_server.core.errors import BenchValueError
 
 
 class _Model(BaseModel):
@@ -69,14 +70,14 @@ class ValveConfig(_Model):
     @model_validator(mode="after")
     def _table_shape(self) -> Self:
         if len(self.current_ma) != len(self.pressure_bar):
-            raise ValueError(
+            raise BenchValueError(
                 f"current_ma has {len(self.current_ma)} entries, "
                 f"pressure_bar has {len(self.pressure_bar)}"
             )
         if any(b <= a for a, b in pairwise(self.current_ma)):
-            raise ValueError("current_ma must be strictly increasing")
+            raise BenchValueError("current_ma must be strictly increasing")
         if min(self.pressure_bar) < 0.0:
-            raise ValueError("pressure_bar must not be negative")
+            raise BenchValueError("pressure_bar must not be negative")
         return self
 
 

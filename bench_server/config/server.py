@@ -6,6 +6,8 @@ from typing import Annotated, Literal, Self, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
+from bench_server.core.errors import BenchValueError
+
 #: plant signals the telemetry can publish (names of ``PlantOutputs`` fields)
 Signal = Literal[
     "w_in_rad_s",
@@ -105,7 +107,7 @@ class StartConfig(_Model):
     @model_validator(mode="after")
     def _speed(self) -> Self:
         if abs(self.output_speed_rad_s) > 1000.0:
-            raise ValueError("output_speed_rad_s beyond 1000 rad/s")
+            raise BenchValueError("output_speed_rad_s beyond 1000 rad/s")
         return self
 
 

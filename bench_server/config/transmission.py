@@ -12,6 +12,7 @@ from typing import Annotated, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, Strict, StrictFloat, model_validator
 
 from bench_server.config.schema import ActuatorConfig
+from bench_server.core.errors import BenchValueError
 
 #: a TOML array of names (TOML arrays arrive as lists)
 NameList = Annotated[tuple[str, ...], Strict(False)]
@@ -31,7 +32,7 @@ class SetConfig(_Model):
     @model_validator(mode="after")
     def _ring_larger(self) -> Self:
         if self.z_ring <= self.z_sun:
-            raise ValueError(f"z_ring ({self.z_ring}) must exceed z_sun ({self.z_sun})")
+            raise BenchValueError(f"z_ring ({self.z_ring}) must exceed z_sun ({self.z_sun})")
         return self
 
 
@@ -75,11 +76,11 @@ class MuTableConfig(_Model):
     @model_validator(mode="after")
     def _shape(self) -> Self:
         if len(self.speed_rad_s) != len(self.mu):
-            raise ValueError("speed_rad_s and mu need the same length")
+            raise BenchValueError("speed_rad_s and mu need the same length")
         if any(b <= a for a, b in zip(self.speed_rad_s, self.speed_rad_s[1:], strict=False)):
-            raise ValueError("speed_rad_s must be strictly increasing")
+            raise BenchValueError("speed_rad_s must be strictly increasing")
         if min(self.mu) <= 0.0:
-            raise ValueError("mu must be positive")
+            raise BenchValueError("mu must be positive")
         return self
 
 
@@ -97,7 +98,7 @@ class ShiftElementConfig(_Model):
     @model_validator(mode="after")
     def _radii(self) -> Self:
         if self.r_inner_m >= self.r_outer_m:
-            raise ValueError(
+            raise BenchValueError(
                 f"r_inner_m ({self.r_inner_m}) must be below r_outer_m ({self.r_outer_m})"
             )
         return self

@@ -1,8 +1,8 @@
 """Exception hierarchy of bench-server.
 
 Every exception the project raises on purpose derives from :class:`BenchError`, so a caller
-can catch the project's own faults in one place.  Bad arguments to a function raise
-:class:`ValueError` as usual.
+can catch the project's own faults in one place.  Bad arguments, parameters and requests raise
+:class:`BenchValueError`, which is also a :class:`ValueError`.
 
 Scenarios:
 
@@ -12,6 +12,10 @@ Scenarios:
   exits with code 2.
 * :class:`PlantDivergedError` -- the plant's state became non-finite; the server stops, the
   timing log is flushed, the exit code is 1.
+* :class:`EndpointError` -- an endpoint failed while running (a CAN bus went down); the server
+  stops as for a diverged plant.
+* :class:`ListenError` -- an endpoint cannot listen where configured (the CLI reports it as a
+  configuration error naming the field).
 """
 
 from __future__ import annotations
@@ -19,6 +23,18 @@ from __future__ import annotations
 
 class BenchError(Exception):
     """Root of every exception raised deliberately by bench-server."""
+
+
+class BenchValueError(BenchError, ValueError):
+    """A value given to the project is wrong (an argument, a parameter, a request)."""
+
+
+class EndpointError(BenchError, RuntimeError):
+    """An endpoint failed while the server ran (its bus went down, its listener died)."""
+
+
+class ListenError(BenchError, OSError):
+    """An endpoint cannot bind or listen where it is configured to."""
 
 
 class ConfigError(BenchError):

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
+from bench_server.core.errors import BenchValueError
+
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
@@ -65,15 +67,15 @@ class Tag:
     def __post_init__(self) -> None:
         """Check the combination once."""
         if (self.table in BIT_TABLES) != (self.dtype == DType.BOOL):
-            raise ValueError(f"{self.name}: {self.dtype} does not fit table {self.table}")
+            raise BenchValueError(f"{self.name}: {self.dtype} does not fit table {self.table}")
         if not 0 <= self.address <= 65535 - WIDTH[self.dtype] + 1:
-            raise ValueError(f"{self.name}: address {self.address} out of 0..65535")
+            raise BenchValueError(f"{self.name}: address {self.address} out of 0..65535")
         if self.scale == 0.0 or not math.isfinite(self.scale):
-            raise ValueError(f"{self.name}: scale must be finite and non-zero")
+            raise BenchValueError(f"{self.name}: scale must be finite and non-zero")
         if self.word_order not in ("big", "little"):
-            raise ValueError(f"{self.name}: word_order must be big or little")
+            raise BenchValueError(f"{self.name}: word_order must be big or little")
         if self.writable and self.table in (Table.DISCRETE_INPUT, Table.INPUT):
-            raise ValueError(f"{self.name}: {self.table} is read-only in Modbus")
+            raise BenchValueError(f"{self.name}: {self.table} is read-only in Modbus")
 
     @property
     def width(self) -> int:
@@ -102,7 +104,7 @@ class Tag:
             n = round(value / self.scale)
             lo, hi = LIMITS[self.dtype]
             if not lo <= n <= hi:
-                raise ValueError(
+                raise BenchValueError(
                     f"{self.name}: {value} does not fit {self.dtype} with scale {self.scale}"
                 )
             if self.dtype == DType.INT32:
@@ -137,12 +139,12 @@ def check_map(tags: list[Tag]) -> None:
     used: dict[tuple[Table, int], str] = {}
     for t in tags:
         if t.name in names:
-            raise ValueError(f"tag {t.name} defined twice")
+            raise BenchValueError(f"tag {t.name} defined twice")
         names.add(t.name)
         for a in range(t.address, t.address + t.width):
             other = used.get((t.table, a))
             if other is not None:
-                raise ValueError(f"tags {other} and {t.name} overlap at {t.table} {a}")
+                raise BenchValueError(f"tags {other} and {t.name} overlap at {t.table} {a}")
             used[(t.table, a)] = t.name
 
 

@@ -19,17 +19,17 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from bench_server.core.errors import BenchError
+from bench_server.core.errors import BenchValueError
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
 
 
-class InvalidValueError(BenchError, ValueError):
+class InvalidValueError(BenchValueError):
     """A value for a signal is of the wrong kind or outside the signal's range."""
 
 
-class UnknownSignalError(BenchError, ValueError):
+class UnknownSignalError(BenchValueError):
     """A name is not in the catalog (under the owners searched)."""
 
 
@@ -107,7 +107,7 @@ class Catalog:
         for i, s in enumerate(self.signals):
             key = (s.owner, s.name)
             if key in by_key:
-                raise ValueError(f"signal {s.owner}.{s.name} declared twice")
+                raise BenchValueError(f"signal {s.owner}.{s.name} declared twice")
             by_key[key] = i
         object.__setattr__(self, "_by_key", by_key)
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from bench_server.core.errors import BenchValueError
 from bench_server.ecu.dtc import Dtc, DtcTable
 
 if TYPE_CHECKING:
@@ -131,7 +132,9 @@ class Tcu:
         if cmd != self._cmd_key:
             p = self.p
             if len(cmd) != len(p.elements):
-                raise ValueError(f"{len(cmd)} pressure commands for {len(p.elements)} elements")
+                raise BenchValueError(
+                    f"{len(cmd)} pressure commands for {len(p.elements)} elements"
+                )
             self._cmd_key = cmd
             self._valves = tuple(self.current_ma(v) for v in cmd)
             applied = {

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench_server.config.convert import benchmark_characteristic, kpki_params
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.friction import EventFriction, KpkiFriction, TanhFriction
 from bench_server.plant.poles import euler_check, k_pi_min, kpki_poles
 
@@ -62,7 +63,7 @@ def _friction_fn(model: str, cfg: BenchConfig) -> FrictionFn:
     if model == "event":
         ev = EventFriction(char)
         return lambda v, fc, h: ev.step(v, 1.0, fc, h)
-    raise ValueError(f"unknown friction model {model!r}; choose from {', '.join(MODELS)}")
+    raise BenchValueError(f"unknown friction model {model!r}; choose from {', '.join(MODELS)}")
 
 
 def simulate(model: str, cfg: BenchConfig) -> Trace:

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.hydraulics import valve_command_for
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs
@@ -73,11 +74,11 @@ def swap(params: BenchParams, from_gear: str, to_gear: str) -> tuple[str, str]:
     gears = params.train.gears
     for g in (from_gear, to_gear):
         if g not in gears:
-            raise ValueError(f"unknown gear {g!r}; gears: {', '.join(gears)}")
+            raise BenchValueError(f"unknown gear {g!r}; gears: {', '.join(gears)}")
     old, new = set(gears[from_gear].elements), set(gears[to_gear].elements)
     off, on = old - new, new - old
     if len(off) != 1 or len(on) != 1:
-        raise ValueError(
+        raise BenchValueError(
             f"{from_gear} -> {to_gear} is not a single-swap shift "
             f"(off {sorted(off)}, on {sorted(on)})"
         )

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import can
 import isotp
 
-from bench_server.core.errors import ConfigError
+from bench_server.core.errors import ConfigError, EndpointError
 from bench_server.io.endpoint import Endpoint
 
 if TYPE_CHECKING:
@@ -234,7 +234,7 @@ class CanKind(Endpoint):
         for fid, payload in station.tx_due():
             bus.send(fid, payload)
         if bus.failure is not None:
-            raise RuntimeError(bus.failure)
+            raise EndpointError(bus.failure)
         for msg in bus.drain():
             if not msg.is_extended_id and msg.arbitration_id == iso.rxid:
                 iso.feed(msg)

@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING, Any
 import cantools
 from crccheck.crc import Crc8SaeJ1850  # type: ignore[import-untyped]
 
+from bench_server.core.errors import BenchValueError
+
 if TYPE_CHECKING:
     from collections.abc import Callable, Mapping
     from pathlib import Path
@@ -29,7 +31,7 @@ if TYPE_CHECKING:
     import can
 
 
-class MatrixError(ValueError):
+class MatrixError(BenchValueError):
     """The DBC or the mapping is unusable; the message names the signal."""
 
 

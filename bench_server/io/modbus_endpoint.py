@@ -24,7 +24,7 @@ from pymodbus.datastore import ModbusServerContext
 from pymodbus.pdu import ExceptionResponse, ModbusPDU
 from pymodbus.server import ModbusTcpServer
 
-from bench_server.core.errors import ConfigError
+from bench_server.core.errors import ConfigError, ListenError
 from bench_server.core.image import ProcessImage, Table
 from bench_server.io.endpoint import FieldbusKind
 
@@ -148,7 +148,7 @@ class ModbusEndpoint:
         try:
             await self.server.serve_forever(background=True)
         except RuntimeError as err:
-            raise OSError(f"cannot listen for Modbus/TCP: {err}") from err
+            raise ListenError(f"cannot listen for Modbus/TCP: {err}") from err
         self._task = True
 
     @property

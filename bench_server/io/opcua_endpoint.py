@@ -26,7 +26,7 @@ from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.address_space import AttributeService
 from asyncua.server.server import Server
 
-from bench_server.core.errors import ConfigError
+from bench_server.core.errors import BenchValueError, ConfigError, ListenError
 from bench_server.core.image import DType, ProcessImage, Tag
 from bench_server.io.endpoint import FieldbusKind
 
@@ -111,7 +111,7 @@ class OpcUaEndpoint:
         """Prepare; the server starts in :meth:`start`."""
         url = urlparse(endpoint)
         if url.scheme != "opc.tcp" or not url.hostname:
-            raise ValueError(f"not an opc.tcp://host:port URL: {endpoint!r}")
+            raise BenchValueError(f"not an opc.tcp://host:port URL: {endpoint!r}")
         for name in ("asyncua", "asyncua.server", "asyncua.uaprotocol"):
             logging.getLogger(name).setLevel(logging.ERROR)  # no-security and session notices
         self.image = image
@@ -175,7 +175,7 @@ class OpcUaEndpoint:
         except OSError:
             raise
         except Exception as err:  # asyncua wraps some bind failures
-            raise OSError(f"cannot listen for OPC UA on {self.url}: {err}") from err
+            raise ListenError(f"cannot listen for OPC UA on {self.url}: {err}") from err
         self.server = server
         self._task = asyncio.create_task(self._push(), name="opcua-push")
 

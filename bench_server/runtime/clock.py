@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from typing import Protocol
 
+from bench_server.core.errors import BenchValueError
+
 
 class Clock(Protocol):
     """Source of monotonic time in nanoseconds."""
@@ -36,5 +38,5 @@ class ManualClock:
     def advance(self, dt_ns: int) -> None:
         """Move forward by ``dt_ns``."""
         if dt_ns < 0:
-            raise ValueError("a manual clock does not run backwards")
+            raise BenchValueError("a manual clock does not run backwards")
         self.t_ns += dt_ns

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from bench_server.core.errors import BenchValueError
+
 
 @dataclass(slots=True)
 class Schedule:
@@ -38,11 +40,11 @@ class Schedule:
     def __post_init__(self) -> None:
         """Check the arguments."""
         if self.period_ns <= 0:
-            raise ValueError(f"period_ns must be positive, got {self.period_ns}")
+            raise BenchValueError(f"period_ns must be positive, got {self.period_ns}")
         if not 0 <= self.phase_ns < self.period_ns:
-            raise ValueError(f"phase_ns must lie in [0, period), got {self.phase_ns}")
+            raise BenchValueError(f"phase_ns must lie in [0, period), got {self.phase_ns}")
         if self.max_catch_up < 0:
-            raise ValueError(f"max_catch_up must not be negative, got {self.max_catch_up}")
+            raise BenchValueError(f"max_catch_up must not be negative, got {self.max_catch_up}")
 
     def deadline(self, k: int) -> int:
         """Absolute deadline of cycle ``k``."""

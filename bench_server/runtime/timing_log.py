@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench_server.core.errors import BenchValueError
+
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
@@ -183,12 +185,12 @@ def read_log(path: str | Path) -> tuple[LogHeader, NDArray[Any]]:
     """
     data = Path(path).read_bytes()
     if len(data) < HEADER.size:
-        raise ValueError(f"{path}: too short for a timing log ({len(data)} bytes)")
+        raise BenchValueError(f"{path}: too short for a timing log ({len(data)} bytes)")
     magic, version, rec_size, period, t0, t0_unix = HEADER.unpack_from(data)
     if magic != MAGIC:
-        raise ValueError(f"{path}: not a bench-server timing log (magic {magic!r})")
+        raise BenchValueError(f"{path}: not a bench-server timing log (magic {magic!r})")
     if version != VERSION or rec_size != RECORD.itemsize:
-        raise ValueError(f"{path}: unsupported version {version} / record size {rec_size}")
+        raise BenchValueError(f"{path}: unsupported version {version} / record size {rec_size}")
     body = data[HEADER.size :]
     n = len(body) // RECORD.itemsize  # a torn last record (crash mid-write) is dropped
     recs = np.frombuffer(body[: n * RECORD.itemsize], dtype=RECORD)

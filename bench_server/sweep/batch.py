@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from bench_server.config.station import station_parts
+from bench_server.core.errors import BenchError, BenchValueError
 from bench_server.plant.kernel import BatchBench
 from bench_server.station import Station
 from bench_server.sweep.overlap import OverlapUpshift, defects_of
@@ -39,7 +40,7 @@ class _Row:
             self.batch.set_params(params)
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
-        raise RuntimeError("a sweep's plants are stepped together by run_chunk")
+        raise BenchError("a sweep's plants are stepped together by run_chunk")
 
 
 def with_defects(cfg: BenchConfig, factors: dict[str, float]) -> BenchConfig:
@@ -84,7 +85,7 @@ def run_chunk(
         return []
     defects = defects_of(variants[0][1])
     if any(defects_of(v) != defects for _, v in variants):
-        raise ValueError("the variants of a chunk must have the same defect factors")
+        raise BenchValueError("the variants of a chunk must have the same defect factors")
     cfg = with_defects(cfg, defects)
     batch = BatchBench(params, n)
     parts = station_parts(cfg, params, _Row(batch, 0))  # read the configuration once

@@ -12,6 +12,8 @@ import itertools
 import math
 from typing import TYPE_CHECKING
 
+from bench_server.core.errors import BenchValueError
+
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
 
@@ -19,7 +21,7 @@ if TYPE_CHECKING:
 MAX_VARIANTS = 1_000_000
 
 
-class GridError(ValueError):
+class GridError(BenchValueError):
     """A ``--param`` option that cannot be used; the message names it and why."""
 
 

@@ -26,6 +26,7 @@ from concurrent.futures import as_completed as as_completed_local
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from bench_server.core.errors import BenchError
 from bench_server.sweep.batch import Shift, run_chunk
 from bench_server.sweep.overlap import defects_of
 
@@ -39,7 +40,7 @@ if TYPE_CHECKING:
 MAX_CHUNK = 64
 
 
-class SweepError(RuntimeError):
+class SweepError(BenchError, RuntimeError):
     """The sweep could not run (no cluster, a worker failed); the message says which.
 
     :param rows: the variants finished before the failure (variant order).

@@ -17,6 +17,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from bench_server.core.errors import BenchError
 from bench_server.ecu.uds.codes import Nrc
 
 if TYPE_CHECKING:
@@ -26,7 +27,7 @@ if TYPE_CHECKING:
     from bench_server.plant.ports import PlantOutputs
 
 
-class RoutineError(Exception):
+class RoutineError(BenchError):
     """A routine cannot start; carries the NRC to answer with."""
 
     def __init__(self, nrc: Nrc, reason: str) -> None:
