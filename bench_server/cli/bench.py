@@ -1,0 +1,140 @@
+"""``bench-server bench ...``: the micro-benchmarks (JSON)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import TYPE_CHECKING
+
+from bench_server.cli.common import _emit, common, plant_params
+from bench_server.config.loader import load_config
+from bench_server.core.errors import ConfigError
+
+if TYPE_CHECKING:
+    import argparse
+
+
+def _cmd_bench_components(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import components
+
+    if args.steps <= 0 or args.repeat <= 0:
+        raise ConfigError("command line", "--steps/--repeat", "must be positive integers")
+    _emit(components.run(steps=args.steps, repeat=args.repeat), args.json)
+    return 0
+
+
+def _cmd_bench_plant(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import plant
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.batch < 1:
+        raise ConfigError("command line", "--seconds/--batch", "must be positive")
+    _emit(plant.run(plant_params(args), args.seconds, args.batch), args.json)
+    return 0
+
+
+def _cmd_bench_sweep(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import sweep_bench
+
+    if args.variants < 1:
+        raise ConfigError("command line", "--variants", f"must be >= 1, got {args.variants}")
+    try:
+        workers = tuple(int(w) for w in args.workers.split(","))
+    except ValueError:
+        workers = ()
+    if not workers or min(workers) < 1:
+        raise ConfigError(
+            "command line", "--workers", f"worker counts like 1,2, got {args.workers!r}"
+        )
+    cfg = load_config(args.config)
+    from bench_server.config.plant import load_bench_params
+
+    params = load_bench_params(cfg, args.config)
+    from bench_server.sweep.run import SweepError
+
+    try:
+        res = sweep_bench.run(cfg, params, args.variants, workers, args.dask)
+    except SweepError as err:
+        print(f"bench-server: bench sweep: {err}", file=sys.stderr)
+        return 1
+    _emit(res, args.json)
+    return 0
+
+
+def _cmd_bench_timing(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import timing
+    from bench_server.config.plant import load_bench_params
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)):
+        raise ConfigError("command line", "--seconds", "must be positive")
+    cfg = load_config(args.config)
+    params = load_bench_params(cfg, args.config)
+    scheds = ["other", "fifo"] if args.sched == "both" else [args.sched]
+    runs = [timing.run(cfg, params, args.seconds, s) for s in scheds]
+    _emit(runs[0] if len(runs) == 1 else {"runs": runs}, args.json)
+    return 0
+
+
+def _cmd_bench_can(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import can_bench
+
+    if args.requests < 1 or not (args.flood_s > 0.0 and math.isfinite(args.flood_s)):
+        raise ConfigError("command line", "--requests/--flood-s", "must be positive")
+    _emit(can_bench.run(args.requests, args.flood_s), args.json)
+    return 0
+
+
+def _cmd_bench_modbus(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import modbus_bench
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.clients < 1:
+        raise ConfigError("command line", "--seconds/--clients", "must be positive")
+    if not (0.0 < args.rate_hz <= 1000.0):
+        raise ConfigError("command line", "--rate-hz", "must be in (0, 1000]")
+    _emit(modbus_bench.run(args.seconds, args.clients, args.rate_hz), args.json)
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``bench`` and its sub-commands."""
+    bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    comp = bench_sub.add_parser("components", help="ns per step of one actuator / friction")
+    common(comp, config=False, out=False)
+    comp.add_argument("--steps", type=int, default=100_000, help="steps per run")
+    comp.add_argument("--repeat", type=int, default=7, help="runs (median reported)")
+    comp.set_defaults(func=_cmd_bench_components)
+    pl = bench_sub.add_parser("plant", help="real-time factor of the full bench plant")
+    common(pl, config=True, out=False)
+    pl.add_argument("--seconds", type=float, default=10.0, help="simulated time (s)")
+    pl.add_argument("--batch", type=int, default=8, help="benches in the batch run")
+    pl.set_defaults(func=_cmd_bench_plant)
+    sb = bench_sub.add_parser(
+        "sweep", help="sweep throughput: 1000 overlap-shift variants on 1 and 2 workers"
+    )
+    common(sb, config=True, out=False)
+    sb.add_argument("--variants", type=int, default=1000, help="variants (3 s simulated each)")
+    sb.add_argument("--workers", default="1,2", metavar="N,M", help="worker counts to compare")
+    sb.add_argument("--dask", metavar="local|tcp://HOST:PORT", help="run on Dask instead")
+    sb.set_defaults(func=_cmd_bench_sweep)
+    tb = bench_sub.add_parser("timing", help="server cycle latency vs cyclictest, same run")
+    common(tb, config=True, out=False)
+    tb.add_argument("--seconds", type=float, default=60.0, help="run length (s)")
+    tb.add_argument(
+        "--sched", choices=["other", "fifo", "both"], default="other", help="scheduling class"
+    )
+    tb.set_defaults(func=_cmd_bench_timing)
+    cb = bench_sub.add_parser(
+        "can", help="UDS latency, TX jitter, frame rate (virtual, socketcand)"
+    )
+    common(cb, config=False, out=False)
+    cb.add_argument("--requests", type=int, default=500, help="UDS requests per kind")
+    cb.add_argument("--flood-s", type=float, default=1.0, help="seconds per flood rate")
+    cb.set_defaults(func=_cmd_bench_can)
+    mb = bench_sub.add_parser(
+        "modbus", help="Modbus/TCP request latency under polling load, cycle overruns vs idle"
+    )
+    common(mb, config=False, out=False)
+    mb.add_argument("--seconds", type=float, default=30.0, help="length of each phase (s)")
+    mb.add_argument("--clients", type=int, default=10, help="polling clients")
+    mb.add_argument("--rate-hz", type=float, default=100.0, help="requests per client and s")
+    mb.set_defaults(func=_cmd_bench_modbus)

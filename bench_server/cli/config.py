@@ -1,0 +1,37 @@
+"""``bench-server check-config``: everything ``run`` would read, checked without running."""
+
+from __future__ import annotations
+
+import json
+from typing import TYPE_CHECKING
+
+from bench_server.config.loader import load_config
+
+if TYPE_CHECKING:
+    import argparse
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from bench_server.app import build_image, build_matrix, check_defects
+    from bench_server.config.plant import load_bench_params
+
+    cfg = load_config(args.file)
+    # what run would read besides the file: transmission, DBC and mapping, PLC tag map
+    params = load_bench_params(cfg, args.file)
+    if cfg.can.enabled:
+        build_matrix(cfg, params, args.file)
+    build_image(cfg, args.file, params)
+    check_defects(cfg, params)
+    if args.print:
+        print(json.dumps(cfg.model_dump(mode="json"), indent=2))
+    else:
+        print(f"{args.file}: ok")
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``check-config`` to the sub-commands."""
+    chk = sub.add_parser("check-config", help="validate a configuration file")
+    chk.add_argument("file", metavar="FILE")
+    chk.add_argument("--print", action="store_true", help="print the resolved configuration")
+    chk.set_defaults(func=_cmd_check)
