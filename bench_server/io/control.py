@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import contextlib
 import json
 from typing import TYPE_CHECKING, Any
 
@@ -27,7 +26,7 @@ import zmq.asyncio
 
 from bench_server.config.requests import parse_request
 from bench_server.core.errors import ConfigError
-from bench_server.io.endpoint import Endpoint
+from bench_server.io.endpoint import Endpoint, cancel
 from bench_server.station.requests import (
     InjectFault,
     Pause,
@@ -189,11 +188,8 @@ class ControlKind(Endpoint):
 
     async def close(self) -> None:
         """Stop serving; close the socket."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        task, self._task = self._task, None
+        await cancel(task)
         if self.server is not None:
             self.server.close()
 

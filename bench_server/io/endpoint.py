@@ -13,6 +13,8 @@ costs no import (OPC UA's library alone takes over a second to import).
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import importlib
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -113,6 +115,14 @@ KINDS: dict[str, str] = {
     "telemetry": "bench_server.io.telemetry",
     "record": "bench_server.io.recorder",
 }
+
+
+async def cancel(task: asyncio.Task[Any] | None) -> None:
+    """Cancel an endpoint's task and wait until it has ended (None: nothing to do)."""
+    if task is not None:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
 
 
 def enabled(cfg: BenchConfig) -> list[str]:

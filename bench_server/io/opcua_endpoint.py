@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import contextlib
 import logging
 import math
 from typing import TYPE_CHECKING, Any
@@ -28,7 +27,7 @@ from asyncua.server.server import Server
 
 from bench_server.core.errors import BenchValueError, ConfigError, ListenError
 from bench_server.core.image import DType, ProcessImage, Tag
-from bench_server.io.endpoint import FieldbusKind
+from bench_server.io.endpoint import FieldbusKind, cancel
 
 if TYPE_CHECKING:
     from asyncua.common.node import Node
@@ -209,11 +208,8 @@ class OpcUaEndpoint:
 
     async def close(self) -> None:
         """Stop serving (idempotent)."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        task, self._task = self._task, None
+        await cancel(task)
         if self.server is not None:
             server, self.server = self.server, None
             await server.stop()

@@ -1,0 +1,133 @@
+"""The supervisor: endpoints open in order and close in reverse, whatever fails; the registry."""
+
+from __future__ import annotations
+
+import asyncio
+import importlib
+
+import pytest
+
+from bench_server.config import load_config
+from bench_server.core.errors import ConfigError
+from bench_server.io import endpoint
+from bench_server.io.endpoint import Endpoint
+from bench_server.io.supervisor import Supervisor
+
+
+class Probe(Endpoint):
+    """An endpoint that logs its hooks (unit test only)."""
+
+    def __init__(self, name: str, log: list[str], fail_open: bool = False, hang: bool = False):
+        self.name = name
+        self.log = log
+        self.fail_open = fail_open
+        self.hang = hang
+        self.status_path = ("x", name)
+
+    async def open(self) -> None:
+        self.log.append(f"open {self.name}")
+        if self.fail_open:
+            raise ConfigError("configuration", f"{self.name}.port", "cannot listen")
+
+    def drain(self, station: object) -> None:
+        self.log.append(f"drain {self.name}")
+
+    def emit(self, station: object, k: int) -> None:
+        self.log.append(f"emit {self.name} {k}")
+
+    def status(self) -> dict[str, int]:
+        return {"n": len(self.log)}
+
+    async def close(self) -> None:
+        self.log.append(f"close {self.name}")
+        if self.hang:
+            await asyncio.sleep(3600)
+
+
+def test_open_in_order_step_in_order_close_in_reverse() -> None:
+    log: list[str] = []
+
+    async def scenario() -> dict:
+        async with Supervisor() as sup:
+            for n in ("a", "b", "c"):
+                await sup.start(Probe(n, log))
+            sup.drain(None)  # type: ignore[arg-type]
+            sup.emit(None, 7)  # type: ignore[arg-type]
+            status: dict = {"x": None}
+            sup.status_into(status)
+            assert sup.describe() == {"a": "a", "b": "b", "c": "c"}
+            assert sup.get("b") is sup.endpoints[1]
+            assert sup.get("d") is None
+        return status
+
+    status = asyncio.run(scenario())
+    assert log == [
+        "open a", "open b", "open c", "drain a", "drain b", "drain c",
+        "emit a 7", "emit b 7", "emit c 7", "close c", "close b", "close a",
+    ]  # fmt: skip
+    assert status == {"x": {"a": {"n": 9}, "b": {"n": 9}, "c": {"n": 9}}}
+
+
+def test_a_failing_open_closes_it_and_every_opened_one_and_raises() -> None:
+    log: list[str] = []
+
+    async def scenario() -> None:
+        async with Supervisor() as sup:
+            await sup.start(Probe("a", log))
+            await sup.start(Probe("b", log, fail_open=True))
+            await sup.start(Probe("c", log))  # never reached
+
+    with pytest.raises(ConfigError, match=r"b\.port: cannot listen"):
+        asyncio.run(scenario())
+    assert log == ["open a", "open b", "close b", "close a"]
+
+
+def test_a_failing_cycle_still_closes_everything() -> None:
+    log: list[str] = []
+
+    async def scenario() -> None:
+        async with Supervisor() as sup:
+            await sup.start(Probe("a", log))
+            await sup.start(Probe("b", log))
+            raise RuntimeError("plant exploded")
+
+    with pytest.raises(RuntimeError, match="plant exploded"):
+        asyncio.run(scenario())
+    assert log[-2:] == ["close b", "close a"]
+
+
+def test_an_endpoint_that_does_not_close_is_given_up_after_the_grace_time(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    log: list[str] = []
+
+    async def scenario() -> float:
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        async with Supervisor(grace_s=0.2) as sup:
+            await sup.start(Probe("a", log))
+            await sup.start(Probe("stuck", log, hang=True))
+        return loop.time() - t0
+
+    took = asyncio.run(scenario())
+    assert log[-2:] == ["close stuck", "close a"]  # the others still close
+    assert took >= 0.2  # it was waited for, then given up (no upper bound: noisy machines)
+    assert "stuck did not close within 0.2 s" in capsys.readouterr().err
+
+
+def test_every_registered_kind_is_one_module_with_a_make_factory() -> None:
+    assert list(endpoint.KINDS) == [
+        "can", "socketcand", "control", "modbus", "opcua", "telemetry", "record",
+    ]  # fmt: skip
+    for kind, module in endpoint.KINDS.items():
+        mod = importlib.import_module(module)
+        assert callable(mod.make), kind
+
+
+def test_the_configuration_switches_kinds_on_in_registry_order() -> None:
+    assert endpoint.enabled(load_config()) == [
+        "can", "socketcand", "control", "modbus", "opcua", "telemetry",
+    ]  # fmt: skip
+    off = {k: (False, "t") for k in ("can.enabled", "modbus.enabled", "opcua.enabled")}
+    cfg = load_config(None, {**off, "record.dir": ("out", "t")})
+    assert endpoint.enabled(cfg) == ["control", "telemetry", "record"]
