@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -273,11 +272,21 @@ def test_control_stop_command(tmp_path: Path, spawned) -> None:
     req.setsockopt(zmq.LINGER, 0)
     req.setsockopt(zmq.RCVTIMEO, 10_000)
     req.connect(ends["control"])
+    # the endpoints are up before the first cycle: let it run a little before stopping it
+    deadline = time.monotonic() + 30.0
+    while True:
+        req.send_json({"cmd": "status"})
+        ran = req.recv_json()["result"]["executed_cycles"]
+        if ran >= 100 or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
+    assert ran >= 100
     req.send_json({"cmd": "stop"})
     assert req.recv_json()["ok"] is True
-    _out, _ = proc.communicate(timeout=60)
+    out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0
-    assert os.path.getsize(tmp_path / "t.bstl") > 64
+    _, recs = read_log(tmp_path / "t.bstl")
+    assert recs.size == int(out.split("stopped after ")[1].split()[0]) >= ran
     req.close(0)
 
 
