@@ -1,21 +1,29 @@
-"""Compiled fixed-step kernel of the bench plant (numba), single bench and batches.
+"""The bench plant on the compiled kernel: many benches, one bench, and the reference.
 
-The arithmetic mirrors :class:`bench_server.plant.bench.ReferenceBench` operation by
-operation (same order of additions), so both agree to rounding; a test holds them to 1e-9.
-State lives in flat arrays with a leading bench axis ``b``; parameters are packed once.
-
-Actuator state indices 0..3 are S1..S4; friction mode 0 is STICK, 1 is SLIP.
+:class:`BatchBench` holds ``n`` independent benches of one configuration as a
+:class:`~bench_server.plant.models.bench.State` (named arrays with a leading bench axis) and
+advances them with :func:`~bench_server.plant.models.bench.run_cycles`, which composes the
+model functions of :mod:`bench_server.plant.models`.  :class:`FastBench` is one bench with a
+``step(inputs) -> outputs`` interface; :class:`ReferenceBench` is the same bench executing
+the same functions uncompiled (:func:`~bench_server.plant.models.pure.uncompiled`), the
+readable reference that the tests hold the compiled kernel to.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import njit
+from numba import typeof
+from numba.core.registry import CPUDispatcher
 
 from bench_server.plant.bench import Matrices, initial_speeds
+from bench_server.plant.models.actuator import AV_P, AV_POST, AV_PRE, AV_S, AV_STATE, S1, S3
+from bench_server.plant.models.bench import Coeffs, Schedule, State, new_state, pack, run_cycles
+from bench_server.plant.models.dyno import D_TINM, D_TOUTM
+from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_Y
+from bench_server.plant.models.gear_train import T_LOSS, T_TIME, kinetic, slips
+from bench_server.plant.models.pure import uncompiled
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 
 if TYPE_CHECKING:
@@ -26,410 +34,22 @@ if TYPE_CHECKING:
 F64 = np.float64
 STATES = ("S1", "S2", "S3", "S4")
 
-# actuator parameter columns
-A_PB, A_A0, A_DPA, A_PRSA, A_PRSD, A_D0, A_DPD, A_TGAP, A_PMAX = range(9)
-A_W2PRE, A_DPRE, A_W2POST, A_DPOST = range(9, 13)
-# element parameter columns
-E_GEOM, E_MUS, E_AREA, E_FDRAG, E_KS = range(5)
-# dyno state columns: input torque lag, output torque lag, output PI integrator, last torques
-D_TIN, D_TOUT, D_XOUT, D_TINM, D_TOUTM = range(5)
 
+def _entry(run: Any, coeffs: Coeffs, state: State) -> Any:
+    """Return the compiled overload of ``run`` for these containers, to call directly.
 
-@njit(cache=True)
-def _slips(q: NDArray[F64], g: NDArray[F64], y: NDArray[F64]) -> None:
-    """``y[b] = g q[b]`` summed in the kernel's order (a BLAS product rounds differently)."""
-    for b in range(q.shape[0]):
-        for k in range(g.shape[0]):
-            acc = 0.0
-            for j in range(g.shape[1]):
-                acc += g[k, j] * q[b, j]
-            y[b, k] = acc
-
-
-@njit(cache=True)
-def _kinetic(q: NDArray[F64], m: NDArray[F64], e: NDArray[F64]) -> None:
-    """``e[b] = q[b] m q[b] / 2`` summed in a fixed order (independent of the batch size)."""
-    for b in range(q.shape[0]):
-        acc = 0.0
-        for i in range(m.shape[0]):
-            row = 0.0
-            for j in range(m.shape[1]):
-                row += m[i, j] * q[b, j]
-            acc += q[b, i] * row
-        e[b] = 0.5 * acc
-
-
-@njit(cache=True, inline="always")
-def _interp(xs: NDArray[F64], ys: NDArray[F64], n: int, x: float) -> float:
-    if x <= xs[0]:
-        return float(ys[0])
-    if x >= xs[n - 1]:
-        return float(ys[n - 1])
-    i = 1
-    while xs[i] <= x:
-        i += 1
-    x0, x1 = xs[i - 1], xs[i]
-    y0, y1 = ys[i - 1], ys[i]
-    return float(y0 + (y1 - y0) * (x - x0) / (x1 - x0))
-
-
-@njit(cache=True)
-def _cycle(
-    nsub: int,
-    b: int,
-    h: float,
-    act: NDArray[F64],
-    vx: NDArray[F64],
-    vy: NDArray[F64],
-    vn: NDArray[np.int64],
-    mux: NDArray[F64],
-    muy: NDArray[F64],
-    mun: NDArray[np.int64],
-    el: NDArray[F64],
-    fr: NDArray[F64],
-    g: NDArray[F64],
-    a_in: NDArray[F64],
-    a_out: NDArray[F64],
-    a_el: NDArray[F64],
-    ktab: NDArray[F64],
-    dp: NDArray[F64],
-    q: NDArray[F64],
-    qdot: NDArray[F64],
-    ast: NDArray[np.int64],
-    asv: NDArray[F64],
-    pre: NDArray[F64],
-    post: NDArray[F64],
-    pres: NDArray[F64],
-    mode: NDArray[np.int64],
-    z: NDArray[F64],
-    f: NDArray[F64],
-    y: NDArray[F64],
-    fn: NDArray[F64],
-    dyn: NDArray[F64],
-    loss: NDArray[F64],
-    t: NDArray[F64],
-    cmd: NDArray[F64],
-    pump: bool,
-    en: bool,
-    tset: float,
-    wset: float,
-    lim: NDArray[F64],
-    u: NDArray[F64],
-) -> None:
-    ne = act.shape[0]
-    dof = q.shape[1]
-    ti, ni, v0p, v0m = fr[0], fr[1], fr[2], fr[3]
-    for _ in range(nsub):
-        # normal forces from the actuators' present state
-        for k in range(ne):
-            covered = asv[b, k] >= 1.0 or ast[b, k] >= 2
-            excess = pres[b, k] - act[k, A_PRSA]
-            if covered and excess > 0.0:
-                fn[b, k] = el[k, E_FDRAG] + el[k, E_AREA] * excess * 1e5
-            else:
-                fn[b, k] = el[k, E_FDRAG]
-        # coupled kpki friction
-        mask = 0
-        for k in range(ne):
-            speed = abs(y[b, k])
-            if mode[b, k] == 0 and speed > v0p:
-                mode[b, k] = 1
-            elif mode[b, k] == 1 and speed < v0m:
-                mode[b, k] = 0
-            mu = el[k, E_MUS] if mode[b, k] == 0 else _interp(mux[k], muy[k], mun[k], speed)
-            lim[k] = el[k, E_GEOM] * mu * fn[b, k]
-            if mode[b, k] == 0:
-                mask |= 1 << k
-        while mask:
-            sat = 0
-            for k in range(ne):
-                if mask >> k & 1:
-                    acc = 0.0
-                    for j in range(ne):
-                        if mask >> j & 1:
-                            acc += ktab[mask, k, j] * y[b, j]
-                    u[k] = acc + z[b, k]
-                    if abs(u[k]) > lim[k]:
-                        sat |= 1 << k
-            if sat == 0:
-                break
-            mask &= ~sat
-        for k in range(ne):
-            if mask >> k & 1:
-                f[b, k] = u[k]
-                dz = (u[k] - z[b, k]) / ti
-            else:
-                ks = el[k, E_KS]
-                uk = ks * y[b, k] + z[b, k]
-                lk = lim[k]
-                fk = lk if uk > lk else (-lk if uk < -lk else uk)
-                f[b, k] = fk
-                dz = (ks * y[b, k] + (fk - uk) / ni) / ti
-            z[b, k] += h * dz
-        # input machine (torque control)
-        t_in = dyn[b, D_TIN]
-        if en:
-            dem = tset
-            tmax = dp[0]
-            dem = tmax if dem > tmax else (-tmax if dem < -tmax else dem)
-            hi = dp[2] * (dp[1] - q[b, 0])
-            lo = -dp[2] * (dp[1] + q[b, 0])
-            dem = hi if dem > hi else (lo if dem < lo else dem)
-        else:
-            dem = 0.0
-        dyn[b, D_TIN] = t_in + h * (dem - t_in) / dp[3]
-        # output machine (speed control)
-        t_out = dyn[b, D_TOUT]
-        if en:
-            e = wset - q[b, 1]
-            uo = dp[5] * (e + dyn[b, D_XOUT])
-            tmax = dp[4]
-            dem = tmax if uo > tmax else (-tmax if uo < -tmax else uo)
-            dyn[b, D_XOUT] += h * (e + (dem - uo) / (dp[5] * dp[8])) / dp[6]
-        else:
-            dem = 0.0
-            dyn[b, D_XOUT] = 0.0
-        dyn[b, D_TOUT] = t_out + h * (dem - t_out) / dp[7]
-        dyn[b, D_TINM] = t_in
-        dyn[b, D_TOUTM] = t_out
-        # actuators
-        for k in range(ne):
-            p_set = _interp(vx[k], vy[k], vn[k], cmd[k]) if pump else 0.0
-            st = ast[b, k]
-            s = asv[b, k]
-            new = st
-            if st == 0:
-                if p_set >= act[k, A_A0]:
-                    new = 1
-            elif st == 1:
-                if p_set >= act[k, A_PRSA] and s >= 1.0:
-                    new = 2
-                elif p_set < act[k, A_PRSD] and s > 0.0:
-                    new = 3
-                elif p_set <= act[k, A_PB] and s <= 0.0:
-                    new = 0
-            elif st == 2:
-                if p_set < act[k, A_PRSD]:
-                    new = 3
-            elif p_set >= act[k, A_PRSA]:
-                if s >= 1.0:
-                    new = 2
-                elif s > 0.0:
-                    new = 1
-            elif p_set < act[k, A_PRSD] and s <= 0.0:
-                new = 0
-            ast[b, k] = new
-            if new == 1:
-                s = min(1.0, s + h / act[k, A_TGAP])
-            elif new == 3:
-                s = max(0.0, s - h / act[k, A_TGAP])
-            asv[b, k] = s
-            if not pump:
-                target = 0.0
-            elif new == 0:
-                target = act[k, A_PB]
-            elif new == 1:
-                target = act[k, A_A0] + act[k, A_DPA] * s
-            elif new == 2:
-                target = p_set
-            else:
-                target = act[k, A_D0] + act[k, A_DPD] * s
-            ddy = act[k, A_W2PRE] * (target - pre[b, k, 0]) - act[k, A_DPRE] * pre[b, k, 1]
-            pre[b, k, 0] += h * pre[b, k, 1]
-            pre[b, k, 1] += h * ddy
-            ddy = act[k, A_W2POST] * (target - post[b, k, 0]) - act[k, A_DPOST] * post[b, k, 1]
-            post[b, k, 0] += h * post[b, k, 1]
-            post[b, k, 1] += h * ddy
-            pressure = (1.0 - s) * pre[b, k, 0] + s * post[b, k, 0]
-            if pressure < 0.0:
-                pressure = 0.0
-            elif pressure > act[k, A_PMAX]:
-                pressure = act[k, A_PMAX]
-            pres[b, k] = pressure
-        # mechanics
-        for j in range(dof):
-            acc = a_in[j] * t_in + a_out[j] * t_out
-            for k in range(ne):
-                acc -= a_el[k, j] * f[b, k]
-            qdot[b, j] = acc
-        lw = 0.0
-        for k in range(ne):
-            lw += f[b, k] * y[b, k]
-        loss[b] = lw
-        for j in range(dof):
-            q[b, j] += h * qdot[b, j]
-        t[b] += h
-        for k in range(ne):
-            acc = 0.0
-            for j in range(dof):
-                acc += g[k, j] * q[b, j]
-            y[b, k] = acc
-
-
-@njit(cache=True)
-def run_cycles(
-    nsub: int,
-    h: float,
-    act: NDArray[F64],
-    vx: NDArray[F64],
-    vy: NDArray[F64],
-    vn: NDArray[np.int64],
-    mux: NDArray[F64],
-    muy: NDArray[F64],
-    mun: NDArray[np.int64],
-    el: NDArray[F64],
-    fr: NDArray[F64],
-    g: NDArray[F64],
-    a_in: NDArray[F64],
-    a_out: NDArray[F64],
-    a_el: NDArray[F64],
-    ktab: NDArray[F64],
-    dp: NDArray[F64],
-    q: NDArray[F64],
-    qdot: NDArray[F64],
-    ast: NDArray[np.int64],
-    asv: NDArray[F64],
-    pre: NDArray[F64],
-    post: NDArray[F64],
-    pres: NDArray[F64],
-    mode: NDArray[np.int64],
-    z: NDArray[F64],
-    f: NDArray[F64],
-    y: NDArray[F64],
-    fn: NDArray[F64],
-    dyn: NDArray[F64],
-    loss: NDArray[F64],
-    t: NDArray[F64],
-    cmd: NDArray[F64],
-    pump: NDArray[np.bool_],
-    en: NDArray[np.bool_],
-    tset: NDArray[F64],
-    wset: NDArray[F64],
-    rec: NDArray[F64],
-) -> None:
-    """Advance every bench ``b`` through ``cmd.shape[1]`` cycles of ``nsub`` substeps.
-
-    Inputs are per bench and cycle (``cmd[b, c, k]``, ``pump[b, c]``, ...).  When ``rec`` has
-    a cycle axis (``rec.shape[1] == cycles``) the end-of-cycle record is written:
-    ``[w_in, w_out, qdot_in, qdot_out, T_in_m, T_out_m, loss, p_k..., y_k..., f_k...]``.
+    Numba types every argument of every call (slow for named tuples: tens of microseconds
+    per cycle); the containers' types never change for one bench, so the overload is
+    looked up once.  An uncompiled ``run`` (the reference) is returned as it is.
     """
-    nb = q.shape[0]
-    nc = cmd.shape[1]
-    ne = act.shape[0]
-    record = rec.shape[1] == nc and nc > 0
-    lim = np.zeros(ne)
-    u = np.zeros(ne)
-    for b in range(nb):
-        for c in range(nc):
-            _cycle(
-                nsub, b, h, act, vx, vy, vn, mux, muy, mun, el, fr, g, a_in, a_out, a_el,
-                ktab, dp, q, qdot, ast, asv, pre, post, pres, mode, z, f, y, fn, dyn,
-                loss, t, cmd[b, c], pump[b, c], en[b, c], tset[b, c], wset[b, c], lim, u,
-            )  # fmt: skip
-            if record:
-                r = rec[b, c]
-                r[0] = q[b, 0]
-                r[1] = q[b, 1]
-                r[2] = qdot[b, 0]
-                r[3] = qdot[b, 1]
-                r[4] = dyn[b, D_TINM]
-                r[5] = dyn[b, D_TOUTM]
-                r[6] = loss[b]
-                for k in range(ne):
-                    r[7 + k] = pres[b, k]
-                    r[7 + ne + k] = y[b, k]
-                    r[7 + 2 * ne + k] = f[b, k]
-
-
-def _pad(
-    tables: list[tuple[tuple[float, ...], tuple[float, ...]]],
-) -> tuple[NDArray[F64], NDArray[F64], NDArray[np.int64]]:
-    n = max(len(x) for x, _ in tables)
-    xs = np.zeros((len(tables), n))
-    ys = np.zeros((len(tables), n))
-    ns = np.zeros(len(tables), dtype=np.int64)
-    for k, (x, yv) in enumerate(tables):
-        xs[k, : len(x)] = x
-        ys[k, : len(yv)] = yv
-        xs[k, len(x) :] = x[-1]
-        ys[k, len(yv) :] = yv[-1]
-        ns[k] = len(x)
-    return xs, ys, ns
-
-
-@dataclass(frozen=True)
-class Packed:
-    """Parameters of a :class:`BenchParams` packed into arrays for the kernel."""
-
-    act: NDArray[F64]
-    vx: NDArray[F64]
-    vy: NDArray[F64]
-    vn: NDArray[np.int64]
-    mux: NDArray[F64]
-    muy: NDArray[F64]
-    mun: NDArray[np.int64]
-    el: NDArray[F64]
-    fr: NDArray[F64]
-    g: NDArray[F64]
-    a_in: NDArray[F64]
-    a_out: NDArray[F64]
-    a_el: NDArray[F64]
-    ktab: NDArray[F64]
-    dp: NDArray[F64]
-
-    @classmethod
-    def of(cls, p: BenchParams, mx: Matrices) -> Packed:
-        """Pack ``p`` (with its precomputed matrices ``mx``)."""
-        act = np.array(
-            [
-                [
-                    a.p_base_bar,
-                    a.p_rs_apply_bar - a.dp_rs_apply_bar,
-                    a.dp_rs_apply_bar,
-                    a.p_rs_apply_bar,
-                    a.p_rs_release_bar,
-                    a.p_rs_release_bar - a.dp_rs_release_bar,
-                    a.dp_rs_release_bar,
-                    a.t_gap_s,
-                    a.p_max_bar,
-                    a.pre_gap.omega_rad_s * a.pre_gap.omega_rad_s,
-                    2.0 * a.pre_gap.damping * a.pre_gap.omega_rad_s,
-                    a.post_gap.omega_rad_s * a.post_gap.omega_rad_s,
-                    2.0 * a.post_gap.damping * a.post_gap.omega_rad_s,
-                ]
-                for a in (e.actuator for e in p.elements)
-            ]
-        )
-        vx, vy, vn = _pad([(e.actuator.valve.x, e.actuator.valve.y) for e in p.elements])
-        mux, muy, mun = _pad([(e.mu_slip.x, e.mu_slip.y) for e in p.elements])
-        el = np.array(
-            [
-                [e.geometry_m, e.mu_static, e.piston_area_m2, e.f_drag_n, mx.k_single[k]]
-                for k, e in enumerate(p.elements)
-            ]
-        )
-        fr = p.friction
-        di, do = p.input_dyno, p.output_dyno
-        from bench_server.plant.dyno import OutputDyno
-
-        dp = np.array(
-            [
-                di.torque_max_nm,
-                di.speed_max_rad_s,
-                di.speed_limiter_nm_s_rad,
-                di.torque_time_constant_s,
-                do.torque_max_nm,
-                do.kp_nm_s_rad,
-                do.ti_s,
-                do.torque_time_constant_s,
-                OutputDyno.NI,
-            ]
-        )
-        return cls(
-            act, vx, vy, vn, mux, muy, mun, el,
-            np.array([fr.ti_s, fr.ni, fr.v0_plus_rad_s, fr.v0_minus_rad_s]),
-            mx.g, mx.a_in, mx.a_out, mx.a_el, mx.k_table, dp,
-        )  # fmt: skip
+    if not isinstance(run, CPUDispatcher):
+        return run
+    sched = Schedule(
+        np.zeros((1, 1, 1)), *(np.zeros((1, 1), dtype=t) for t in (np.bool_, np.bool_, F64, F64))
+    )
+    sig = tuple(typeof(a) for a in (coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1))))
+    run.compile(sig)
+    return run.overloads[sig].entry_point
 
 
 class BatchBench:
@@ -437,7 +57,15 @@ class BatchBench:
 
     :param params: validated bench parameters.
     :param n: number of benches.
+
+    ``coeffs`` holds the packed parameters, ``state`` the state of all benches (see
+    :mod:`bench_server.plant.models.bench`).
     """
+
+    #: the kernel and its helpers (compiled); :class:`ReferenceBench` runs them uncompiled
+    _run: Any = staticmethod(run_cycles)
+    _slips: Any = staticmethod(slips)
+    _kinetic: Any = staticmethod(kinetic)
 
     def __init__(self, params: BenchParams, n: int = 1) -> None:
         """Allocate the state of ``n`` benches at rest."""
@@ -445,25 +73,11 @@ class BatchBench:
             raise ValueError(f"need at least one bench, got {n}")
         self.params = params
         self.mx = Matrices(params)
-        self.pk = Packed.of(params, self.mx)
+        self.coeffs = pack(params, self.mx)
         self.n = n
-        ne, dof = len(params.elements), params.train.dof
-        self.ne = ne
-        self.q = np.zeros((n, dof))
-        self.qdot = np.zeros((n, dof))
-        self.ast = np.zeros((n, ne), dtype=np.int64)
-        self.asv = np.zeros((n, ne))
-        self.pre = np.zeros((n, ne, 2))
-        self.post = np.zeros((n, ne, 2))
-        self.pres = np.zeros((n, ne))
-        self.mode = np.zeros((n, ne), dtype=np.int64)
-        self.z = np.zeros((n, ne))
-        self.f = np.zeros((n, ne))
-        self.y = np.zeros((n, ne))
-        self.fn = np.zeros((n, ne))
-        self.dyn = np.zeros((n, 5))
-        self.loss = np.zeros(n)
-        self.t = np.zeros(n)
+        self.ne = len(params.elements)
+        self.state = new_state(n, self.ne, params.train.dof)
+        self._kernel = _entry(self._run, self.coeffs, self.state)
         self._g_shafts = np.ascontiguousarray(params.train.G, dtype=F64)
         self.reset()
 
@@ -481,28 +95,29 @@ class BatchBench:
     ) -> None:
         """Put every bench (or only ``bench``) at rest, or rolling in ``gear``.
 
-        As ``ReferenceBench.reset``.
+        :param gear: gear whose elements start applied (S3 at ``pressure_bar``).
+        :param w_out_rad_s: output speed to start at (input follows the gear's ratio).
+        :param pressure_bar: pressure of the applied elements.
+        :param bench: the one bench to reset (default: all).
         """
         p = self.params
         r = slice(None) if bench is None else slice(bench, bench + 1)
-        self.q[r] = initial_speeds(p, gear, w_out_rad_s)
-        self.qdot[r] = 0.0
+        st = self.state
+        st.q[r] = initial_speeds(p, gear, w_out_rad_s)
         engaged = p.train.gears[gear].elements if gear is not None else ()
+        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter):
+            arr[r] = 0.0
+        av, fv = st.actuator, st.friction
         for k, e in enumerate(p.elements):
             on = e.name in engaged
-            self.ast[r, k] = 2 if on else 0
-            self.asv[r, k] = 1.0 if on else 0.0
+            av[r, k, AV_STATE] = S3 if on else S1
+            av[r, k, AV_S] = 1.0 if on else 0.0
             p0 = pressure_bar if on else e.actuator.p_base_bar
-            self.pre[r, k] = (p0, 0.0)
-            self.post[r, k] = (p0, 0.0)
-            self.pres[r, k] = p0
-        self.mode[r] = 0
-        self.z[r] = 0.0
-        self.f[r] = 0.0
-        self.dyn[r] = 0.0
-        self.loss[r] = 0.0
-        self.t[r] = 0.0
-        _slips(self.q, self.mx.g, self.y)
+            av[r, k, AV_PRE] = av[r, k, AV_POST] = av[r, k, AV_P] = p0
+            fv[r, k, FV_FN] = e.f_drag_n  # an open element's; recomputed before every use
+        y = np.zeros((st.q.shape[0], self.ne))
+        self._slips(st.q, self.mx.g, y)
+        fv[r, :, FV_Y] = y[r]
 
     def run(
         self,
@@ -520,7 +135,7 @@ class BatchBench:
         :param torque_set_nm: input torque set points ``(n, cycles)``.
         :param speed_set_rad_s: output speed set points ``(n, cycles)``.
         :param record: return the end-of-cycle record ``(n, cycles, 7 + 3 * elements)``
-            (see :func:`run_cycles`).
+            (see :func:`~bench_server.plant.models.bench.record`).
         """
         nc = cmd.shape[1]
         if cmd.shape != (self.n, nc, self.ne):
@@ -530,17 +145,14 @@ class BatchBench:
             if arr.shape != (self.n, nc):
                 raise ValueError(f"{name} must have shape {(self.n, nc)}, got {arr.shape}")
         rec = np.zeros((self.n, nc if record else 0, 7 + 3 * self.ne))
-        pk = self.pk
-        run_cycles(
-            self.params.substeps, self.params.h_s, pk.act, pk.vx, pk.vy, pk.vn, pk.mux,
-            pk.muy, pk.mun, pk.el, pk.fr, pk.g, pk.a_in, pk.a_out, pk.a_el, pk.ktab, pk.dp,
-            self.q, self.qdot, self.ast, self.asv, self.pre, self.post, self.pres, self.mode,
-            self.z, self.f, self.y, self.fn, self.dyn, self.loss, self.t,
-            np.ascontiguousarray(cmd, dtype=F64), np.ascontiguousarray(pump, dtype=np.bool_),
+        sched = Schedule(
+            np.ascontiguousarray(cmd, dtype=F64),
+            np.ascontiguousarray(pump, dtype=np.bool_),
             np.ascontiguousarray(enabled, dtype=np.bool_),
             np.ascontiguousarray(torque_set_nm, dtype=F64),
-            np.ascontiguousarray(speed_set_rad_s, dtype=F64), rec,
-        )  # fmt: skip
+            np.ascontiguousarray(speed_set_rad_s, dtype=F64),
+        )
+        self._kernel(self.coeffs, self.state, sched, self.params.substeps, self.params.h_s, rec)
         return rec if record else None
 
     def set_params(self, params: BenchParams) -> None:
@@ -548,22 +160,24 @@ class BatchBench:
 
         The state is kept.
 
-        Only what :class:`Packed` holds per element changes: actuator, valve, friction
-        coefficients.  The gear train and the dynos must be the same.
+        Only the per-element parameters change in place (``coeffs.actuator``, ``.valve``,
+        ``.element``, ``.mu``: actuator, valve, friction coefficients).  The gear train and
+        the dynos must be the same.
 
-        :raises ValueError: if the gear train differs.
+        :raises ValueError: if the gear train differs or a table changes its length.
         """
         if params.train != self.params.train:
             raise ValueError("set_params cannot change the gear train")
-        new = Packed.of(params, self.mx)
-        for name in ("act", "vx", "vy", "vn", "mux", "muy", "mun", "el"):
-            old = getattr(self.pk, name)
-            arr = getattr(new, name)
+        new = pack(params, self.mx)
+        names = ("actuator", "valve", "element", "mu")
+        for name in names:
+            old, arr = getattr(self.coeffs, name), getattr(new, name)
             if arr.shape != old.shape:
                 raise ValueError(
                     f"set_params: table {name} changed shape {old.shape} -> {arr.shape}"
                 )
-            np.copyto(old, arr)
+        for name in names:
+            np.copyto(getattr(self.coeffs, name), getattr(new, name))
         self.params = params
 
     def step_all(self, inputs: list[PlantInputs]) -> list[PlantOutputs]:
@@ -599,18 +213,20 @@ class BatchBench:
         # compiled sums in a fixed order: a bench's figures do not depend on how many
         # benches are evaluated with it (a BLAS product's rounding can)
         p = self.params
-        q, qd = self.q[rows], self.qdot[rows]
+        st = self.state
+        q, qd, dyn = st.q[rows], st.qdot[rows], st.dyno
         j_in, j_out = p.input_dyno.inertia_kg_m2, p.output_dyno.inertia_kg_m2
         shafts = np.empty((q.shape[0], self._g_shafts.shape[0]))
         kin = np.empty(q.shape[0])
-        _slips(q, self._g_shafts, shafts)
-        _kinetic(q, self.mx.m, kin)
-        t_in = (self.dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
-        t_out = (-(self.dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
+        self._slips(q, self._g_shafts, shafts)
+        self._kinetic(q, self.mx.m, kin)
+        t_in = (dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
+        t_out = (-(dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
         sh, ke = shafts.tolist(), kin.tolist()
-        ql, t, loss = q.tolist(), self.t[rows].tolist(), self.loss[rows].tolist()
-        pres, y = self.pres[rows].tolist(), self.y[rows].tolist()
-        f, ast = self.f[rows].tolist(), self.ast[rows].tolist()
+        ql, t, loss = q.tolist(), st.meter[rows, T_TIME].tolist(), st.meter[rows, T_LOSS].tolist()
+        av, fv = st.actuator[rows], st.friction[rows]
+        pres, y = av[:, :, AV_P].tolist(), fv[:, :, FV_Y].tolist()
+        f, ast = fv[:, :, FV_F].tolist(), av[:, :, AV_STATE].astype(np.int64).tolist()
         state = STATES.__getitem__
         return [
             PlantOutputs(  # positional: cheapest (field order of PlantOutputs)
@@ -632,7 +248,7 @@ class BatchBench:
 
 
 class FastBench(BatchBench):
-    """One bench on the compiled kernel, with the :class:`ReferenceBench` interface."""
+    """One bench on the compiled kernel: ``step(inputs) -> outputs`` per cycle."""
 
     def __init__(self, params: BenchParams) -> None:
         """Allocate one bench at rest."""
@@ -654,3 +270,17 @@ class FastBench(BatchBench):
             record=False,
         )
         return self.outputs(0)
+
+
+class ReferenceBench(FastBench):
+    """The readable reference: one bench running the kernel's own functions uncompiled.
+
+    Same interface and state as :class:`FastBench`; every substep executes the Python source
+    of :mod:`bench_server.plant.models` in the interpreter (numba's ``py_func`` of each
+    function, see :func:`~bench_server.plant.models.pure.uncompiled`), so the compiled kernel
+    and the reference cannot drift apart by a second copy of the physics.  Slow: for tests.
+    """
+
+    _run: Any = staticmethod(uncompiled(run_cycles))
+    _slips: Any = staticmethod(uncompiled(slips))
+    _kinetic: Any = staticmethod(uncompiled(kinetic))

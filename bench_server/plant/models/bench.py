@@ -1,0 +1,196 @@
+"""The bench kernel: each substep composes the model functions in order.
+
+Per substep ``h`` of bench ``b``, everything from the state at the substep's start:
+
+1. normal forces from the actuators (:func:`.shift_element.normal_forces`);
+2. friction torques of the coupled kpki loop (:func:`.friction.kpki`);
+3. machine torques (:func:`.dyno.input_machine`, :func:`.dyno.output_machine`);
+4. the actuators advance (:func:`.actuator.actuator`);
+5. the gear train integrates and the slips follow (:func:`.gear_train.gear_train`).
+
+Parameters travel as one :class:`Coeffs`, the state of ``n`` benches as one :class:`State`
+(leading bench axis ``b`` everywhere), the per-cycle inputs as one :class:`Schedule`.  Each
+field is an array whose columns are named by the constants of the model that owns it; the
+kernel unpacks the containers once per call and hands the model functions plain arrays
+(borrowed, so the hot loop does no reference counting).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+from numba import njit
+
+from bench_server.plant.models.actuator import AV_COLUMNS, AV_P, actuator, actuator_coeffs
+from bench_server.plant.models.dyno import (
+    D_TINM,
+    D_TOUTM,
+    DYNO_STATES,
+    dyno_coeffs,
+    input_machine,
+    output_machine,
+)
+from bench_server.plant.models.friction import kpki
+from bench_server.plant.models.friction_columns import FV_COLUMNS, FV_F, FV_Y
+from bench_server.plant.models.gear_train import T_LOSS, acceleration_map, gear_train
+from bench_server.plant.models.lookup import tables
+from bench_server.plant.models.shift_element import normal_forces
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from bench_server.plant.bench import BenchParams, Matrices
+
+F64 = np.float64
+
+# columns of a cycle record: then pressures, slips and torques, ne columns each
+R_W_IN, R_W_OUT, R_QDOT_IN, R_QDOT_OUT, R_T_IN_M, R_T_OUT_M, R_LOSS = range(7)
+R_PRESSURE = 7
+
+
+class Coeffs(NamedTuple):
+    """Every parameter of one bench configuration, packed for the kernel.
+
+    ``actuator[k, A_*]`` and ``valve[k]`` (:mod:`.actuator`); ``element[k, E_*]`` and the
+    slip tables ``mu[k]`` (:mod:`.shift_element`); ``loop[L_*]`` and ``k_table[mask]``
+    (:mod:`.friction`); ``dyno[DI_*/DO_*]`` (:mod:`.dyno`); the slip map ``g`` and the
+    acceleration map ``accel[M_*]`` (:mod:`.gear_train`).
+    """
+
+    actuator: NDArray[F64]
+    valve: NDArray[F64]
+    element: NDArray[F64]
+    mu: NDArray[F64]
+    loop: NDArray[F64]
+    k_table: NDArray[F64]
+    dyno: NDArray[F64]
+    g: NDArray[F64]
+    accel: NDArray[F64]
+
+
+class State(NamedTuple):
+    """The state of ``n`` benches.
+
+    ``actuator[b, k, AV_*]``, ``friction[b, k, FV_*]``, ``dyno[b, D_*]``, coordinates
+    ``q[b]`` and their last derivative ``qdot[b]``, ``meter[b, T_LOSS/T_TIME]``.
+    """
+
+    actuator: NDArray[F64]
+    friction: NDArray[F64]
+    dyno: NDArray[F64]
+    q: NDArray[F64]
+    qdot: NDArray[F64]
+    meter: NDArray[F64]
+
+
+class Schedule(NamedTuple):
+    """Inputs per bench and cycle.
+
+    Valve commands ``cmd[b, c, k]`` (mA), pump on, drives enabled, input torque set point
+    (N*m) and output speed set point (rad/s), each ``[b, c]``.
+    """
+
+    cmd: NDArray[F64]
+    pump: NDArray[np.bool_]
+    enabled: NDArray[np.bool_]
+    torque_set: NDArray[F64]
+    speed_set: NDArray[F64]
+
+
+@njit(cache=True)
+def record(s: State, b: int, r: NDArray[F64]) -> None:
+    """Write bench ``b``'s end-of-cycle record ``r``.
+
+    ``[w_in, w_out, qdot_in, qdot_out, T_in_m, T_out_m, loss, p_k..., y_k..., f_k...]``.
+    """
+    ne = s.friction.shape[1]
+    r[R_W_IN] = s.q[b, 0]
+    r[R_W_OUT] = s.q[b, 1]
+    r[R_QDOT_IN] = s.qdot[b, 0]
+    r[R_QDOT_OUT] = s.qdot[b, 1]
+    r[R_T_IN_M] = s.dyno[b, D_TINM]
+    r[R_T_OUT_M] = s.dyno[b, D_TOUTM]
+    r[R_LOSS] = s.meter[b, T_LOSS]
+    for k in range(ne):
+        r[R_PRESSURE + k] = s.actuator[b, k, AV_P]
+        r[R_PRESSURE + ne + k] = s.friction[b, k, FV_Y]
+        r[R_PRESSURE + 2 * ne + k] = s.friction[b, k, FV_F]
+
+
+@njit(cache=True)
+def cycle(
+    c: Coeffs,
+    s: State,
+    b: int,
+    cmd: NDArray[F64],
+    pump: bool,
+    en: bool,
+    t_set: float,
+    w_set: float,
+    nsub: int,
+    h: float,
+) -> None:
+    """Advance bench ``b`` one cycle of ``nsub`` substeps ``h`` with constant inputs."""
+    act, valve, el, mu, loop, k_table, dp, g, accel = c
+    av, fv, dyn, q, qdot, meter = s
+    for _ in range(nsub):
+        normal_forces(el, act, av, fv, b)
+        kpki(el, mu, loop, k_table, fv, b, h)
+        t_in = input_machine(dp, dyn, b, q[b, 0], en, t_set, h)
+        t_out = output_machine(dp, dyn, b, q[b, 1], en, w_set, h)
+        actuator(act, valve, av, b, cmd, pump, h)
+        gear_train(g, accel, q, qdot, meter, fv, b, t_in, t_out, h)
+
+
+@njit(cache=True)
+def run_cycles(c: Coeffs, s: State, u: Schedule, nsub: int, h: float, rec: NDArray[F64]) -> None:
+    """Advance every bench ``b`` through ``u.cmd.shape[1]`` cycles of ``nsub`` substeps.
+
+    When ``rec`` has a cycle axis (``rec.shape[1] == cycles``) each cycle's end is recorded
+    (:func:`record`).  The bench loop is outermost: a bench's figures do not depend on how
+    many benches run with it.
+    """
+    nc = u.cmd.shape[1]
+    recording = rec.shape[1] == nc and nc > 0
+    for b in range(s.q.shape[0]):
+        for cy in range(nc):
+            cmd, pump, en = u.cmd[b, cy], u.pump[b, cy], u.enabled[b, cy]
+            cycle(c, s, b, cmd, pump, en, u.torque_set[b, cy], u.speed_set[b, cy], nsub, h)
+            if recording:
+                record(s, b, rec[b, cy])
+
+
+def pack(p: BenchParams, mx: Matrices) -> Coeffs:
+    """Pack the parameters ``p`` (with its precomputed matrices ``mx``) for the kernel."""
+    act, valve = actuator_coeffs([e.actuator for e in p.elements])
+    el = np.array(
+        [
+            [e.geometry_m, e.mu_static, e.piston_area_m2, e.f_drag_n, mx.k_single[k]]
+            for k, e in enumerate(p.elements)
+        ]
+    )
+    fr = p.friction
+    return Coeffs(
+        act,
+        valve,
+        el,
+        tables([(e.mu_slip.x, e.mu_slip.y) for e in p.elements]),
+        np.array([fr.ti_s, fr.ni, fr.v0_plus_rad_s, fr.v0_minus_rad_s]),
+        mx.k_table,
+        dyno_coeffs(p.input_dyno, p.output_dyno),
+        mx.g,
+        acceleration_map(mx.a_in, mx.a_out, mx.a_el),
+    )
+
+
+def new_state(n: int, ne: int, dof: int) -> State:
+    """Zeroed state of ``n`` benches with ``ne`` elements and ``dof`` coordinates."""
+    return State(
+        np.zeros((n, ne, AV_COLUMNS)),
+        np.zeros((n, ne, FV_COLUMNS)),
+        np.zeros((n, DYNO_STATES)),
+        np.zeros((n, dof)),
+        np.zeros((n, dof)),
+        np.zeros((n, 2)),
+    )
