@@ -280,6 +280,7 @@ def test_control_stop_command(tmp_path: Path, spawned) -> None:
 
 def test_inject_fault_adds_replaces_and_clears_defects(params: BenchParams) -> None:
     from bench_server.plant.kernel import FastBench
+    from bench_server.plant.models.shift_element import E_MUS
 
     plant = FastBench(params)
     server = BenchServer(load_config(), params, plant)
@@ -287,12 +288,12 @@ def test_inject_fault_adds_replaces_and_clears_defects(params: BenchParams) -> N
     mu = params.elements[k].mu_static
     r = server._apply(InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81"))
     assert r["uut"]["defects"] == [{"kind": "weak_clutch", "element": "K81", "factor": 0.7}]
-    assert plant.pk.el[k, 1] == pytest.approx(0.7 * mu)  # the running kernel's mu_static
+    assert plant.coeffs.element[k, E_MUS] == pytest.approx(0.7 * mu)  # the running kernel's mu_static
     r = server._apply(
         InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81", value=0.5)
     )
     assert r["uut"]["defects"] == [{"kind": "weak_clutch", "element": "K81", "factor": 0.5}]
-    assert plant.pk.el[k, 1] == pytest.approx(0.5 * mu)  # replaced, not compounded
+    assert plant.coeffs.element[k, E_MUS] == pytest.approx(0.5 * mu)  # replaced, not compounded
     server._apply(InjectFault(cmd="inject_fault", fault="speed_sensor_dropout", element="input"))
     server.cycle(0)
     server.cycle(1)
@@ -303,7 +304,7 @@ def test_inject_fault_adds_replaces_and_clears_defects(params: BenchParams) -> N
     assert server.plc.values(server.plc_in, server.last)["w_in_rad_s"] == server.last.w_in_rad_s
     r = server._apply(InjectFault(cmd="inject_fault", fault="none"))
     assert r["uut"]["defects"] == []
-    assert plant.pk.el[k, 1] == pytest.approx(mu)
+    assert plant.coeffs.element[k, E_MUS] == pytest.approx(mu)
     server.cycle(2)
     assert server.tcu.status(server._w_int, 1)["w_in_rpm"] > 900.0
 

@@ -3,8 +3,8 @@
 The kernel is what the server runs (``FastBench``/``BatchBench``); these helpers are the one
 place the tests touch its state arrays, so a new kernel layout changes only this module.
 An oracle written from the paper (Table 1, eq. 2, eqs. 3-5 as the text means them, PT2
-elements by explicit Euler) gives the expected trajectory independently of both the kernel
-and :class:`~bench_server.plant.hydraulics.ClutchActuator`.
+elements by explicit Euler) gives the expected trajectory independently of the kernel; the
+reference probe runs the kernel's own functions uncompiled.
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bench_server.plant.bench import ReferenceBench
-from bench_server.plant.dyno import InputDyno, OutputDyno
-from bench_server.plant.hydraulics import ActuatorState
-from bench_server.plant.kernel import BatchBench
+from bench_server.plant.kernel import BatchBench, ReferenceBench
 from bench_server.plant.lookup import LookupTable
+from bench_server.plant.models.actuator import AV_DPOST, AV_DPRE, AV_P, AV_POST, AV_PRE, AV_S
+from bench_server.plant.models.actuator import AV_STATE
+from bench_server.plant.models.dyno import D_TIN, D_TOUT, D_XOUT
+from bench_server.plant.models.friction_columns import FV_FN
 from bench_server.plant.params import ActuatorParams, Pt2Params
-from bench_server.plant.ports import PlantInputs
 
 if TYPE_CHECKING:
     from bench_server.plant.bench import BenchParams
@@ -54,19 +54,21 @@ def one_substep_params(params: BenchParams, act: ActuatorParams = ACT) -> BenchP
 class Probe:
     """One bench on the kernel, stepped substep by substep; element ``k`` is commanded."""
 
+    engine: type[BatchBench] = BatchBench
+
     def __init__(self, params: BenchParams, k: int) -> None:
-        self.bench = BatchBench(params, 1)
+        self.bench = self.engine(params, 1) if self.engine is BatchBench else self.engine(params)
         self.k = k
         self.ne = self.bench.ne
 
     def start(self, state: int, s: float, pressure_bar: float) -> None:
         """Put element ``k``'s actuator in ``state`` at ``s``, both PT2 at rest at the pressure."""
-        b, k = self.bench, self.k
-        b.ast[0, k] = state
-        b.asv[0, k] = s
-        b.pre[0, k] = (pressure_bar, 0.0)
-        b.post[0, k] = (pressure_bar, 0.0)
-        b.pres[0, k] = pressure_bar
+        av, k = self.bench.state.actuator, self.k
+        av[0, k, AV_STATE] = state
+        av[0, k, AV_S] = s
+        av[0, k, AV_PRE], av[0, k, AV_DPRE] = pressure_bar, 0.0
+        av[0, k, AV_POST], av[0, k, AV_DPOST] = pressure_bar, 0.0
+        av[0, k, AV_P] = pressure_bar
 
     def step(self, command: float, pump: bool = True) -> tuple[int, float, float, float]:
         """One substep, drives off; return (state, s, pressure, normal force) of element k."""
@@ -75,35 +77,20 @@ class Probe:
         cmd[0, 0, k] = command
         off = np.zeros((1, 1), dtype=np.bool_)
         b.run(cmd, np.full((1, 1), pump), off, np.zeros((1, 1)), np.zeros((1, 1)), record=False)
-        return int(b.ast[0, k]), float(b.asv[0, k]), float(b.pres[0, k]), float(b.fn[0, k])
+        av, fv = b.state.actuator, b.state.friction
+        return int(av[0, k, AV_STATE]), float(av[0, k, AV_S]), float(av[0, k, AV_P]), float(
+            fv[0, k, FV_FN]
+        )
 
     def trace(self, schedule: list[tuple[float, int]], pump: bool = True) -> list[tuple]:
         """Run ``(command, substeps)`` segments; return the per-substep states."""
         return [self.step(c, pump) for c, n in schedule for _ in range(n)]
 
 
-class ReferenceProbe:
-    """The same probe on :class:`ReferenceBench` (the readable engine's component objects)."""
+class ReferenceProbe(Probe):
+    """The same probe on :class:`ReferenceBench` (the kernel's functions, uncompiled)."""
 
-    def __init__(self, params: BenchParams, k: int) -> None:
-        self.bench = ReferenceBench(params)
-        self.bench.reset()
-        self.k = k
-        self.ne = len(params.elements)
-
-    def start(self, state: int, s: float, pressure_bar: float) -> None:
-        self.bench.elements[self.k].actuator.reset(ActuatorState(NAMES[state]), s, pressure_bar)
-
-    def step(self, command: float, pump: bool = True) -> tuple[int, float, float, float]:
-        cmd = [0.0] * self.ne
-        cmd[self.k] = command
-        self.bench.substep(PlantInputs(tuple(cmd), pump, False, 0.0, 0.0))
-        el = self.bench.elements[self.k]
-        act = el.actuator
-        return NAMES.index(act.state.value), act.s, act.pressure_bar, el.f_normal_n
-
-    def trace(self, schedule: list[tuple[float, int]], pump: bool = True) -> list[tuple]:
-        return [self.step(c, pump) for c, n in schedule for _ in range(n)]
+    engine = ReferenceBench
 
 
 #: both engines the plant has; the server runs the kernel
@@ -191,18 +178,12 @@ def dyno_substep(
     """One substep of both machines from ``state`` = (T_in, T_out, PI integrator).
 
     All elements open.  Returns (T_in, T_out, integrator, T_in applied, T_out applied).
-    ``engine="reference"`` steps the reference engine's :class:`InputDyno`/:class:`OutputDyno`.
+    ``engine="reference"`` steps the reference engine (the same functions, uncompiled).
     """
-    if engine == "reference":
-        di, do = InputDyno(params.input_dyno), OutputDyno(params.output_dyno)
-        di.torque_nm, (do.torque_nm, do.x_i) = state[0], state[1:]
-        a_in = di.step(torque_set_nm, w_in, enabled, params.h_s)
-        a_out = do.step(speed_set_rad_s, w_out, enabled, params.h_s)
-        return di.torque_nm, do.torque_nm, do.x_i, a_in, a_out
-    b = BatchBench(params, 1)
-    b.q[0, :] = 0.0
-    b.q[0, 0], b.q[0, 1] = w_in, w_out
-    b.dyn[0, :3] = state
+    b = BatchBench(params, 1) if engine == "kernel" else ReferenceBench(params)
+    b.state.q[0, :] = 0.0
+    b.state.q[0, 0], b.state.q[0, 1] = w_in, w_out
+    b.state.dyno[0, [D_TIN, D_TOUT, D_XOUT]] = state
     one = np.ones((1, 1))
     b.run(
         np.zeros((1, 1, b.ne)),
@@ -212,4 +193,4 @@ def dyno_substep(
         one * speed_set_rad_s,
         record=False,
     )
-    return tuple(float(v) for v in b.dyn[0])  # type: ignore[return-value]
+    return tuple(float(v) for v in b.state.dyno[0])  # type: ignore[return-value]

@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bench_server.plant.bench import BenchParams, Matrices, ReferenceBench
+from bench_server.plant.bench import BenchParams, Matrices
 from bench_server.plant.gains import coupled_poles
-from bench_server.plant.kernel import BatchBench, FastBench
+from bench_server.plant.kernel import BatchBench, FastBench, ReferenceBench
 from bench_server.plant.ports import PlantInputs
 
 ON_MA = 562.5  # 9 bar
@@ -96,7 +96,7 @@ def test_energy_balance_over_a_shift(bench_params: BenchParams) -> None:
     cmd[0, 2000:] = command(p, g4)
     ones = np.ones((1, n), dtype=bool)
     e0 = sim.outputs().kinetic_energy_j
-    w0_in, w0_out = sim.q[0, 0], sim.q[0, 1]
+    w0_in, w0_out = sim.state.q[0, 0], sim.state.q[0, 1]
     rec = sim.run(cmd, ones, ones, np.full((1, n), 60.0), np.full((1, n), 100.0))
     assert rec is not None
     r = rec[0]

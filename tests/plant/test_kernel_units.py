@@ -8,8 +8,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from bench_server.plant.bench import ReferenceBench
-from bench_server.plant.kernel import D_TINM, D_TOUTM, BatchBench, FastBench, _interp, _pad
+from bench_server.plant.kernel import BatchBench, FastBench, ReferenceBench
+from bench_server.plant.models.dyno import D_TINM, D_TOUTM
+from bench_server.plant.models.lookup import interp, pad, tables
+from bench_server.plant.models.shift_element import E_MUS
 from bench_server.plant.lookup import LookupTable
 from bench_server.plant.ports import PlantInputs
 
@@ -33,20 +35,20 @@ TABLES = [
 
 @pytest.mark.parametrize("table", TABLES)
 def test_kernel_lookup_equals_the_lookup_table(table: LookupTable) -> None:
-    """The kernel's ``_interp`` on padded tables, at the knots, between and beyond them."""
-    xs, ys, ns = _pad([(t.x, t.y) for t in TABLES])
+    """The kernel's ``interp`` on padded tables, at the knots, between and beyond them."""
+    stacked = tables([(t.x, t.y) for t in TABLES])
     k = TABLES.index(table)
     points = [table.x[0] - 1.0, *table.x, table.x[-1] + 1.0]
     points += [(a + b) / 2 for a, b in zip(table.x, table.x[1:], strict=False)]
     points += [a + 0.9 * (b - a) for a, b in zip(table.x, table.x[1:], strict=False)]
     for x in points:
-        assert _interp(xs[k], ys[k], int(ns[k]), x) == pytest.approx(table(x), rel=1e-15), x
+        assert interp(stacked, k, x) == pytest.approx(table(x), rel=1e-15), x
     for x, y in zip(table.x, table.y, strict=True):  # at a knot: its value, not a rounded one
-        assert _interp(xs[k], ys[k], int(ns[k]), x) == y
+        assert interp(stacked, k, x) == y
 
 
 def test_pad_holds_the_last_point() -> None:
-    xs, ys, ns = _pad([((0.0, 1.0, 2.0), (1.0, 2.0, 4.0)), ((5.0,), (7.0,))])
+    xs, ys, ns = pad([((0.0, 1.0, 2.0), (1.0, 2.0, 4.0)), ((5.0,), (7.0,))])
     assert ns.tolist() == [3, 1]
     assert xs.tolist() == [[0.0, 1.0, 2.0], [5.0, 5.0, 5.0]]
     assert ys.tolist() == [[1.0, 2.0, 4.0], [7.0, 7.0, 7.0]]
@@ -71,7 +73,7 @@ def test_every_output_of_the_kernel_equals_the_reference(bench_params: BenchPara
     assert len(b.shaft_speeds_rad_s) == len(bench_params.train.G)
     assert b.loss_power_w > 0.0  # the shift dissipates in the slipping elements
     # kinetic energy is q M q / 2 of the reduced inertia (independent evaluation)
-    q = fast.q[0]
+    q = fast.state.q[0]
     assert b.kinetic_energy_j == pytest.approx(0.5 * float(q @ fast.mx.m @ q), rel=1e-12)
 
 
@@ -94,9 +96,9 @@ def test_record_of_run_equals_the_outputs_cycle_by_cycle(bench_params: BenchPara
         assert tuple(r[7 : 7 + ne]) == o.pressures_bar
         assert tuple(r[7 + ne : 7 + 2 * ne]) == o.slip_rad_s
         assert tuple(r[7 + 2 * ne :]) == o.element_torque_nm
-        assert r[4] == stepped.dyn[0, D_TINM]
-        assert (r[2], r[3]) == (stepped.qdot[0, 0], stepped.qdot[0, 1])
-        assert r[5] == stepped.dyn[0, D_TOUTM]
+        assert r[4] == stepped.state.dyno[0, D_TINM]
+        assert (r[2], r[3]) == (stepped.state.qdot[0, 0], stepped.state.qdot[0, 1])
+        assert r[5] == stepped.state.dyno[0, D_TOUTM]
     assert recorded.run(cmd, ones, ones, np.full((1, n), 60.0), np.zeros((1, n)), False) is None
 
 
@@ -151,9 +153,9 @@ def test_set_params_changes_elements_only(bench_params: BenchParams) -> None:
     longer = replace(e0, mu_slip=LookupTable((0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0,
                                               9.0, 10.0, 11.0), (0.1,) * 12))  # fmt: skip
     bad = replace(bench_params, elements=(longer, *bench_params.elements[1:]))
-    with pytest.raises(ValueError, match="set_params: table mux changed shape"):
+    with pytest.raises(ValueError, match="set_params: table mu changed shape"):
         b.set_params(bad)
     weak = replace(e0, mu_static=e0.mu_static / 2)
     b.set_params(replace(bench_params, elements=(weak, *bench_params.elements[1:])))
-    assert b.pk.el[0, 1] == e0.mu_static / 2
+    assert b.coeffs.element[0, E_MUS] == e0.mu_static / 2
     assert b.params.elements[0] is weak

@@ -13,9 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from bench_server.plant.bench import BenchParams, FrictionSolverParams, Matrices, ReferenceBench
+from bench_server.plant.bench import BenchParams, FrictionSolverParams, Matrices
 from bench_server.plant.friction import FrictionMode, KpkiFriction
-from bench_server.plant.kernel import BatchBench
+from bench_server.plant.kernel import BatchBench, ReferenceBench
+from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_MODE, FV_Y, FV_Z
 from bench_server.plant.lookup import LookupTable
 from bench_server.plant.params import FrictionCharacteristic, KpkiParams
 from bench_server.plant.ports import PlantInputs
@@ -66,12 +67,15 @@ def kernel_params(bench_params: BenchParams) -> BenchParams:
 class KernelContact:
     """K81 on the kernel, in 3rd gear at rest (its elements in S3 at 10 bar)."""
 
+    engine: type[BatchBench] = BatchBench
+
     def __init__(self, params: BenchParams) -> None:
-        self.b = BatchBench(params, 1)
+        self.b = self.engine(params, 1) if self.engine is BatchBench else self.engine(params)
         self.b.reset("3", 0.0)
 
     def inject(self, mode: int, slip: float, z: float) -> None:
-        self.b.y[0, K81], self.b.mode[0, K81], self.b.z[0, K81] = slip, mode, z
+        fv = self.b.state.friction
+        fv[0, K81, FV_Y], fv[0, K81, FV_MODE], fv[0, K81, FV_Z] = slip, mode, z
 
     def hold_gear3(self) -> None:
         """One substep with the 3rd-gear elements held at 10 bar (identity valve), drives off."""
@@ -82,31 +86,17 @@ class KernelContact:
 
     def read(self) -> tuple[int, float, float]:
         """(mode, normal force, friction torque) of K81."""
-        return int(self.b.mode[0, K81]), float(self.b.fn[0, K81]), float(self.b.f[0, K81])
+        fv = self.b.state.friction
+        return int(fv[0, K81, FV_MODE]), float(fv[0, K81, FV_FN]), float(fv[0, K81, FV_F])
 
     def integrator(self) -> float:
-        return float(self.b.z[0, K81])
+        return float(self.b.state.friction[0, K81, FV_Z])
 
 
 class ReferenceContact(KernelContact):
-    """The same on the reference engine."""
+    """The same on the reference engine (the kernel's functions, uncompiled)."""
 
-    def __init__(self, params: BenchParams) -> None:
-        self.r = ReferenceBench(params)
-        self.r.reset("3", 0.0)
-
-    def inject(self, mode: int, slip: float, z: float) -> None:
-        self.r.y[K81], self.r.mode[K81], self.r.z[K81] = slip, mode, z
-
-    def hold_gear3(self) -> None:
-        self.r.substep(PlantInputs(tuple(gear3_command(self.r.params)), True, False, 0.0, 0.0))
-
-    def read(self) -> tuple[int, float, float]:
-        r = self.r
-        return int(r.mode[K81]), r.elements[K81].f_normal_n, float(r.f[K81])
-
-    def integrator(self) -> float:
-        return float(self.r.z[K81])
+    engine = ReferenceBench
 
 
 def gear3_command(params: BenchParams) -> list[float]:

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from bench_server.plant.bench import ReferenceBench
+from bench_server.plant.kernel import ReferenceBench
 from bench_server.plant.dyno import InputDyno, InputDynoParams, OutputDyno, OutputDynoParams
 from bench_server.plant.gearset import GearTrain, GearTrainError, GearTrainSpec
 from bench_server.plant.lookup import LookupTable
