@@ -288,7 +288,9 @@ def test_inject_fault_adds_replaces_and_clears_defects(params: BenchParams) -> N
     mu = params.elements[k].mu_static
     r = server._apply(InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81"))
     assert r["uut"]["defects"] == [{"kind": "weak_clutch", "element": "K81", "factor": 0.7}]
-    assert plant.coeffs.element[k, E_MUS] == pytest.approx(0.7 * mu)  # the running kernel's mu_static
+    assert plant.coeffs.element[k, E_MUS] == pytest.approx(
+        0.7 * mu
+    )  # the running kernel's mu_static
     r = server._apply(
         InjectFault(cmd="inject_fault", fault="weak_clutch", element="K81", value=0.5)
     )

@@ -44,12 +44,12 @@ def _entry(run: Any, coeffs: Coeffs, state: State) -> Any:
     """
     if not isinstance(run, CPUDispatcher):
         return run
-    sched = Schedule(
-        np.zeros((1, 1, 1)), *(np.zeros((1, 1), dtype=t) for t in (np.bool_, np.bool_, F64, F64))
-    )
-    sig = tuple(typeof(a) for a in (coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1))))
+    flag, value = np.zeros((1, 1), dtype=np.bool_), np.zeros((1, 1))
+    sched = Schedule(np.zeros((1, 1, 1)), flag, flag, value, value)
+    args = (coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1)))
+    sig = tuple(typeof(a) for a in args)  # type: ignore[no-untyped-call]
     run.compile(sig)
-    return run.overloads[sig].entry_point
+    return run.overloads[sig].entry_point  # type: ignore[attr-defined]
 
 
 class BatchBench:

@@ -22,12 +22,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from bench_server.plant.hydraulics import ActuatorState, ClutchActuator
+from bench_server.plant.models.shift_element import BAR_PA, capacity, normal_force
 
 if TYPE_CHECKING:
     from bench_server.plant.lookup import LookupTable
     from bench_server.plant.params import ActuatorParams
 
-BAR_PA = 1e5
+__all__ = ["BAR_PA", "ShiftElement", "ShiftElementParams"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,12 +70,10 @@ class ShiftElementParams:
         return self.drag_torque_nm / (self.geometry_m * self.mu_slip(0.0))
 
     def capacity_nm(self, pressure_bar: float) -> float:
-        """Return the static torque capacity at a pressure, gap covered."""
-        a = self.actuator
-        f_n = (
-            self.f_drag_n + self.piston_area_m2 * max(0.0, pressure_bar - a.p_rs_apply_bar) * BAR_PA
-        )
-        return self.geometry_m * self.mu_static * f_n
+        """Return the static torque capacity at a pressure, gap covered (the kernel's eq. 6)."""
+        p_rs = self.actuator.p_rs_apply_bar
+        f_n = normal_force(self.f_drag_n, self.piston_area_m2, p_rs, True, pressure_bar)
+        return float(capacity(self.geometry_m, self.mu_static, f_n))
 
 
 class ShiftElement:
@@ -96,11 +95,11 @@ class ShiftElement:
         self.torque_nm = 0.0
 
     def normal_force_n(self) -> float:
-        """Return the normal force from the actuator's pressure and gap state."""
+        """Return the normal force from the actuator's pressure and gap state (the kernel's)."""
         act = self.actuator
         p = self.params
         covered = act.s >= 1.0 or act.state is ActuatorState.S3 or act.state is ActuatorState.S4
-        excess = act.pressure_bar - p.actuator.p_rs_apply_bar
-        if covered and excess > 0.0:
-            return p.f_drag_n + p.piston_area_m2 * excess * BAR_PA
-        return p.f_drag_n
+        f_n = normal_force(
+            p.f_drag_n, p.piston_area_m2, p.actuator.p_rs_apply_bar, covered, act.pressure_bar
+        )
+        return float(f_n)

@@ -16,8 +16,15 @@ import numpy as np
 
 from bench_server.plant.kernel import BatchBench, ReferenceBench
 from bench_server.plant.lookup import LookupTable
-from bench_server.plant.models.actuator import AV_DPOST, AV_DPRE, AV_P, AV_POST, AV_PRE, AV_S
-from bench_server.plant.models.actuator import AV_STATE
+from bench_server.plant.models.actuator import (
+    AV_DPOST,
+    AV_DPRE,
+    AV_P,
+    AV_POST,
+    AV_PRE,
+    AV_S,
+    AV_STATE,
+)
 from bench_server.plant.models.dyno import D_TIN, D_TOUT, D_XOUT
 from bench_server.plant.models.friction_columns import FV_FN
 from bench_server.plant.params import ActuatorParams, Pt2Params
@@ -78,8 +85,11 @@ class Probe:
         off = np.zeros((1, 1), dtype=np.bool_)
         b.run(cmd, np.full((1, 1), pump), off, np.zeros((1, 1)), np.zeros((1, 1)), record=False)
         av, fv = b.state.actuator, b.state.friction
-        return int(av[0, k, AV_STATE]), float(av[0, k, AV_S]), float(av[0, k, AV_P]), float(
-            fv[0, k, FV_FN]
+        return (
+            int(av[0, k, AV_STATE]),
+            float(av[0, k, AV_S]),
+            float(av[0, k, AV_P]),
+            float(fv[0, k, FV_FN]),
         )
 
     def trace(self, schedule: list[tuple[float, int]], pump: bool = True) -> list[tuple]:

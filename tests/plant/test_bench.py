@@ -175,3 +175,15 @@ def test_capacity_is_eq6_of_the_contact_force(bench_params: BenchParams) -> None
     for e in bench_params.elements:
         if e.name in shares:
             assert e.capacity_nm(12.0) > 2.0 * shares[e.name] * 100.0
+
+
+def test_compiled_and_uncompiled_runs_are_bit_identical(bench_params: BenchParams) -> None:
+    """The reference executes the kernel's own functions uncompiled: same bits, every array."""
+    ref, fast = ReferenceBench(bench_params), FastBench(bench_params)
+    ref.reset("3", 100.0)
+    fast.reset("3", 100.0)
+    for inp in shift_schedule(bench_params, 60, 20):
+        assert ref.step(inp) == fast.step(inp)
+    for name, a, b in zip(fast.state._fields, ref.state, fast.state, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    assert ref.state.q[0, 0] != 0.0

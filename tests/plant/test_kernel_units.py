@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from bench_server.plant.kernel import BatchBench, FastBench, ReferenceBench
+from bench_server.plant.lookup import LookupTable
 from bench_server.plant.models.dyno import D_TINM, D_TOUTM
 from bench_server.plant.models.lookup import interp, pad, tables
 from bench_server.plant.models.shift_element import E_MUS
-from bench_server.plant.lookup import LookupTable
 from bench_server.plant.ports import PlantInputs
 
 if TYPE_CHECKING:

@@ -16,10 +16,9 @@ import pytest
 from bench_server.plant.bench import BenchParams, FrictionSolverParams, Matrices
 from bench_server.plant.friction import FrictionMode, KpkiFriction
 from bench_server.plant.kernel import BatchBench, ReferenceBench
-from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_MODE, FV_Y, FV_Z
 from bench_server.plant.lookup import LookupTable
+from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_MODE, FV_Y, FV_Z
 from bench_server.plant.params import FrictionCharacteristic, KpkiParams
-from bench_server.plant.ports import PlantInputs
 from tests.helpers import scopes
 from tests.plant.kernel_probe import one_substep_params
 

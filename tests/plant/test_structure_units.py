@@ -8,9 +8,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from bench_server.plant.kernel import ReferenceBench
 from bench_server.plant.dyno import InputDyno, InputDynoParams, OutputDyno, OutputDynoParams
 from bench_server.plant.gearset import GearTrain, GearTrainError, GearTrainSpec
+from bench_server.plant.kernel import ReferenceBench
 from bench_server.plant.lookup import LookupTable
 from bench_server.plant.params import ActuatorParams, Pt2Params
 from bench_server.plant.poles import euler_check, k_pi_min, kpki_poles
