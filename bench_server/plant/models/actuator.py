@@ -1,6 +1,6 @@
 """Clutch actuator (paper 2.1): Moore machine S1..S4, gap variable ``s``, blended PT2 pair.
 
-One substep of every element's actuator of bench ``b`` is :func:`actuator`; the transition
+One substep of every element's actuator of one bench is :func:`actuator`; the transition
 table, the Moore output and the PT2 element are its helpers in this module.  States are
 ``0..3`` for S1..S4.  :class:`bench_server.plant.hydraulics.ClutchActuator` wraps the same
 functions for one actuator (experiments, unit tests).
@@ -28,7 +28,7 @@ A_PB, A_A0, A_DPA, A_PRSA, A_PRSD, A_D0, A_DPD, A_TGAP, A_PMAX = range(9)
 A_W2PRE, A_DPRE, A_W2POST, A_DPOST = range(9, 13)
 
 
-# columns of the actuator state av[b, k, AV_*]: Moore state (S1..S4 as 0.0..3.0), gap
+# columns of the actuator state av[k, AV_*]: Moore state (S1..S4 as 0.0..3.0), gap
 # variable s, pre-gap PT2 (y, dy/dt), post-gap PT2 (y, dy/dt), blended pressure (bar) and
 # the last valve target p_set (bar)
 AV_STATE, AV_S, AV_PRE, AV_DPRE, AV_POST, AV_DPOST, AV_P, AV_PSET = range(8)
@@ -139,14 +139,13 @@ def actuator(
     coef: NDArray[F64],
     valve: NDArray[F64],
     av: NDArray[F64],
-    b: int,
     cmd: NDArray[F64],
     pump: bool,
     h: float,
 ) -> None:
-    """Advance every actuator of bench ``b`` one step ``h`` with valve commands ``cmd`` (mA).
+    """Advance every actuator of one bench one step ``h`` with valve commands ``cmd`` (mA).
 
-    ``coef`` and ``valve`` as :func:`actuator_coeffs` packs them; state ``av[b, k, AV_*]``.
+    ``coef`` and ``valve`` as :func:`actuator_coeffs` packs them; the bench's state ``av[k, AV_*]``.
     Per element, in this order:
 
     1. ``p_set`` from the valve table (zero without oil supply, ``pump`` off);
@@ -161,16 +160,16 @@ def actuator(
     """
     for k in range(coef.shape[0]):
         p_set = interp(valve, k, cmd[k]) if pump else 0.0
-        av[b, k, AV_PSET] = p_set
-        s = av[b, k, AV_S]
+        av[k, AV_PSET] = p_set
+        s = av[k, AV_S]
         thresholds = (coef[k, A_PB], coef[k, A_A0], coef[k, A_PRSA], coef[k, A_PRSD])
-        new = transition(int(av[b, k, AV_STATE]), s, p_set, thresholds)
-        av[b, k, AV_STATE] = new
+        new = transition(int(av[k, AV_STATE]), s, p_set, thresholds)
+        av[k, AV_STATE] = new
         if new == S2:
             s = min(1.0, s + h / coef[k, A_TGAP])
         elif new == S4:
             s = max(0.0, s - h / coef[k, A_TGAP])
-        av[b, k, AV_S] = s
+        av[k, AV_S] = s
         if pump:
             levels = (
                 coef[k, A_PB], coef[k, A_A0], coef[k, A_DPA], coef[k, A_D0], coef[k, A_DPD],
@@ -179,14 +178,14 @@ def actuator(
         else:
             target = 0.0
         w2, d = coef[k, A_W2PRE], coef[k, A_DPRE]
-        y_pre, dy = pt2(av[b, k, AV_PRE], av[b, k, AV_DPRE], target, w2, d, h)
-        av[b, k, AV_PRE], av[b, k, AV_DPRE] = y_pre, dy
+        y_pre, dy = pt2(av[k, AV_PRE], av[k, AV_DPRE], target, w2, d, h)
+        av[k, AV_PRE], av[k, AV_DPRE] = y_pre, dy
         w2, d = coef[k, A_W2POST], coef[k, A_DPOST]
-        y_post, dy = pt2(av[b, k, AV_POST], av[b, k, AV_DPOST], target, w2, d, h)
-        av[b, k, AV_POST], av[b, k, AV_DPOST] = y_post, dy
+        y_post, dy = pt2(av[k, AV_POST], av[k, AV_DPOST], target, w2, d, h)
+        av[k, AV_POST], av[k, AV_DPOST] = y_post, dy
         pressure = (1.0 - s) * y_pre + s * y_post
         if pressure < 0.0:
             pressure = 0.0
         elif pressure > coef[k, A_PMAX]:
             pressure = coef[k, A_PMAX]
-        av[b, k, AV_P] = pressure
+        av[k, AV_P] = pressure

@@ -10,14 +10,20 @@ Per substep ``h`` of bench ``b``, everything from the state at the substep's sta
 
 Parameters travel as one :class:`Coeffs`, the state of ``n`` benches as one :class:`State`
 (leading bench axis ``b`` everywhere), the per-cycle inputs as one :class:`Schedule`.  Each
-field is an array whose columns are named by the constants of the model that owns it; the
-kernel unpacks the containers once per call and hands the model functions plain arrays
-(borrowed, so the hot loop does no reference counting).
+field is an array whose columns are named by the constants of the model that owns it; once
+per cycle the kernel takes bench ``b``'s rows (``s.actuator[b]``, ...) and hands the model
+functions those plain arrays.
+
+:func:`cycle` is compiled without numba's reference counting (``_nrt=False``): every call of
+a model function would otherwise increment and decrement the reference count of each array
+it gets (an atomic operation each, ~20 per substep), which cost as much as the physics.
+Nothing in the cycle allocates (numba refuses to compile an allocation without it), and
+every array it touches is owned by the caller for the whole call.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -43,6 +49,8 @@ if TYPE_CHECKING:
     from bench_server.plant.bench import BenchParams, Matrices
 
 F64 = np.float64
+#: numba option (not in its type stubs): compile without reference counting, see above
+NO_REFCOUNT: dict[str, Any] = {"_nrt": False}
 
 # columns of a cycle record: then pressures, slips and torques, ne columns each
 R_W_IN, R_W_OUT, R_QDOT_IN, R_QDOT_OUT, R_T_IN_M, R_T_OUT_M, R_LOSS = range(7)
@@ -118,7 +126,7 @@ def record(s: State, b: int, r: NDArray[F64]) -> None:
         r[R_PRESSURE + 2 * ne + k] = s.friction[b, k, FV_F]
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNT)  # type: ignore[untyped-decorator]
 def cycle(
     c: Coeffs,
     s: State,
@@ -131,16 +139,22 @@ def cycle(
     nsub: int,
     h: float,
 ) -> None:
-    """Advance bench ``b`` one cycle of ``nsub`` substeps ``h`` with constant inputs."""
+    """Advance bench ``b`` one cycle of ``nsub`` substeps ``h`` with constant inputs.
+
+    Compiled without reference counting (see the module docstring): the hot loop borrows
+    the caller's arrays.
+    """
     act, valve, el, mu, loop, k_table, dp, g, accel = c
-    av, fv, dyn, q, qdot, meter = s
+    # bench b's rows, taken once per cycle: the model functions index plain per-bench arrays
+    av, fv, dyn = s.actuator[b], s.friction[b], s.dyno[b]
+    q, qdot, meter = s.q[b], s.qdot[b], s.meter[b]
     for _ in range(nsub):
-        normal_forces(el, act, av, fv, b)
-        kpki(el, mu, loop, k_table, fv, b, h)
-        t_in = input_machine(dp, dyn, b, q[b, 0], en, t_set, h)
-        t_out = output_machine(dp, dyn, b, q[b, 1], en, w_set, h)
-        actuator(act, valve, av, b, cmd, pump, h)
-        gear_train(g, accel, q, qdot, meter, fv, b, t_in, t_out, h)
+        normal_forces(el, act, av, fv)
+        kpki(el, mu, loop, k_table, fv, h)
+        t_in = input_machine(dp, dyn, q[0], en, t_set, h)
+        t_out = output_machine(dp, dyn, q[1], en, w_set, h)
+        actuator(act, valve, av, cmd, pump, h)
+        gear_train(g, accel, q, qdot, meter, fv, t_in, t_out, h)
 
 
 @njit(cache=True)

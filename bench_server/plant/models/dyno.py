@@ -32,8 +32,9 @@ NI = 0.9
 # entries of the dyno parameter array
 DI_TMAX, DI_WMAX, DI_KLIM, DI_TAU = range(4)
 DO_TMAX, DO_KP, DO_TI, DO_TAU, DO_NI = range(4, 9)
-# columns of the dyno state dyn[b]: input torque lag, output torque lag, output PI
-# integrator, and the torques applied in the last step (the measured machine torques)
+# columns of the dyno state dyn[b] (the functions get one bench's row): input torque lag,
+# output torque lag, output PI integrator, and the torques applied in the last step (the
+# measured machine torques)
 D_TIN, D_TOUT, D_XOUT, D_TINM, D_TOUTM = range(5)
 DYNO_STATES = 5
 
@@ -57,10 +58,10 @@ def dyno_coeffs(di: InputDynoParams, do: OutputDynoParams) -> NDArray[F64]:
 
 @njit(cache=True, inline="always")
 def input_machine(
-    dp: NDArray[F64], dyn: NDArray[F64], b: int, w: float, en: bool, t_set: float, h: float
+    dp: NDArray[F64], dyn: NDArray[F64], w: float, en: bool, t_set: float, h: float
 ) -> float:
-    """One step ``h`` of the input machine of bench ``b`` at shaft speed ``w`` (torque control)."""
-    t = dyn[b, D_TIN]
+    """One step ``h`` of the input machine at shaft speed ``w`` (torque control)."""
+    t = dyn[D_TIN]
     if en:
         dem = t_set
         tmax = dp[DI_TMAX]
@@ -70,26 +71,26 @@ def input_machine(
         dem = hi if dem > hi else (lo if dem < lo else dem)
     else:
         dem = 0.0
-    dyn[b, D_TIN] = t + h * (dem - t) / dp[DI_TAU]
-    dyn[b, D_TINM] = t
+    dyn[D_TIN] = t + h * (dem - t) / dp[DI_TAU]
+    dyn[D_TINM] = t
     return float(t)
 
 
 @njit(cache=True, inline="always")
 def output_machine(
-    dp: NDArray[F64], dyn: NDArray[F64], b: int, w: float, en: bool, w_set: float, h: float
+    dp: NDArray[F64], dyn: NDArray[F64], w: float, en: bool, w_set: float, h: float
 ) -> float:
-    """One step ``h`` of the output machine of bench ``b`` at shaft speed ``w`` (speed PI)."""
-    t = dyn[b, D_TOUT]
+    """One step ``h`` of the output machine at shaft speed ``w`` (speed PI)."""
+    t = dyn[D_TOUT]
     if en:
         e = w_set - w
-        u = dp[DO_KP] * (e + dyn[b, D_XOUT])
+        u = dp[DO_KP] * (e + dyn[D_XOUT])
         tmax = dp[DO_TMAX]
         dem = tmax if u > tmax else (-tmax if u < -tmax else u)
-        dyn[b, D_XOUT] += h * (e + (dem - u) / (dp[DO_KP] * dp[DO_NI])) / dp[DO_TI]
+        dyn[D_XOUT] += h * (e + (dem - u) / (dp[DO_KP] * dp[DO_NI])) / dp[DO_TI]
     else:
         dem = 0.0
-        dyn[b, D_XOUT] = 0.0
-    dyn[b, D_TOUT] = t + h * (dem - t) / dp[DO_TAU]
-    dyn[b, D_TOUTM] = t
+        dyn[D_XOUT] = 0.0
+    dyn[D_TOUT] = t + h * (dem - t) / dp[DO_TAU]
+    dyn[D_TOUTM] = t
     return float(t)

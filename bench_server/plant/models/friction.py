@@ -57,27 +57,26 @@ def kpki(
     loop: NDArray[F64],
     k_table: NDArray[F64],
     fv: NDArray[F64],
-    b: int,
     h: float,
 ) -> None:
-    """One explicit-Euler step ``h`` of the coupled kpki loop of bench ``b`` (see above).
+    """One explicit-Euler step ``h`` of the coupled kpki loop of one bench (see above).
 
     ``el[k, E_*]`` contact parameters, ``mu[k]`` slip tables, ``loop[L_*]`` settings,
-    ``k_table[mask]`` gain matrices; state and in/outputs ``fv[b, k, FV_*]``.
+    ``k_table[mask]`` gain matrices; the bench's state and in/outputs ``fv[k, FV_*]``.
     """
     ne = el.shape[0]
     ti, ni = loop[L_TI], loop[L_NI]
     v0p, v0m = loop[L_V0P], loop[L_V0M]
     mask = 0
     for k in range(ne):
-        speed = abs(fv[b, k, FV_Y])
-        if fv[b, k, FV_MODE] == STICK and speed > v0p:
-            fv[b, k, FV_MODE] = SLIP
-        elif fv[b, k, FV_MODE] == SLIP and speed < v0m:
-            fv[b, k, FV_MODE] = STICK
-        stick = fv[b, k, FV_MODE] == STICK
+        speed = abs(fv[k, FV_Y])
+        if fv[k, FV_MODE] == STICK and speed > v0p:
+            fv[k, FV_MODE] = SLIP
+        elif fv[k, FV_MODE] == SLIP and speed < v0m:
+            fv[k, FV_MODE] = STICK
+        stick = fv[k, FV_MODE] == STICK
         m = el[k, E_MUS] if stick else interp(mu, k, speed)
-        fv[b, k, FV_LIM] = capacity(el[k, E_GEOM], m, fv[b, k, FV_FN])
+        fv[k, FV_LIM] = capacity(el[k, E_GEOM], m, fv[k, FV_FN])
         if stick:
             mask |= 1 << k
     while mask:
@@ -87,25 +86,25 @@ def kpki(
                 acc = 0.0
                 for j in range(ne):
                     if mask >> j & 1:
-                        acc += k_table[mask, k, j] * fv[b, j, FV_Y]
-                fv[b, k, FV_U] = acc + fv[b, k, FV_Z]
-                if abs(fv[b, k, FV_U]) > fv[b, k, FV_LIM]:
+                        acc += k_table[mask, k, j] * fv[j, FV_Y]
+                fv[k, FV_U] = acc + fv[k, FV_Z]
+                if abs(fv[k, FV_U]) > fv[k, FV_LIM]:
                     sat |= 1 << k
         if sat == 0:
             break
         mask &= ~sat
     for k in range(ne):
-        z = fv[b, k, FV_Z]
+        z = fv[k, FV_Z]
         if mask >> k & 1:
-            fv[b, k, FV_F] = fv[b, k, FV_U]
-            dz = (fv[b, k, FV_U] - z) / ti
+            fv[k, FV_F] = fv[k, FV_U]
+            dz = (fv[k, FV_U] - z) / ti
         else:
             ks = el[k, E_KS]
-            y = fv[b, k, FV_Y]
+            y = fv[k, FV_Y]
             uk = ks * y + z
-            lk = fv[b, k, FV_LIM]
+            lk = fv[k, FV_LIM]
             fk = lk if uk > lk else (-lk if uk < -lk else uk)
-            fv[b, k, FV_U] = uk
-            fv[b, k, FV_F] = fk
+            fv[k, FV_U] = uk
+            fv[k, FV_F] = fk
             dz = (ks * y + (fk - uk) / ni) / ti
-        fv[b, k, FV_Z] = z + h * dz
+        fv[k, FV_Z] = z + h * dz

@@ -45,35 +45,34 @@ def gear_train(
     qdot: NDArray[F64],
     meter: NDArray[F64],
     fv: NDArray[F64],
-    b: int,
     t_in: float,
     t_out: float,
     h: float,
 ) -> None:
-    """One step ``h`` of bench ``b``: ``q[b] += h dq/dt`` (see the module docstring).
+    """One step ``h`` of one bench: ``q += h dq/dt`` (see the module docstring).
 
-    Under the machine torques and the element torques ``fv[b, k, FV_F]``; the loss at the
-    step's start, then the new slips ``fv[b, k, FV_Y] = g q[b]``.
+    Under the machine torques and the element torques ``fv[k, FV_F]``; the loss at the
+    step's start, then the new slips ``fv[k, FV_Y] = g q``.
     """
-    dof = q.shape[1]
+    dof = q.shape[0]
     ne = g.shape[0]
     for j in range(dof):
         acc = a[M_IN, j] * t_in + a[M_OUT, j] * t_out
         for k in range(ne):
-            acc -= a[M_EL + k, j] * fv[b, k, FV_F]
-        qdot[b, j] = acc
+            acc -= a[M_EL + k, j] * fv[k, FV_F]
+        qdot[j] = acc
     lw = 0.0
     for k in range(ne):
-        lw += fv[b, k, FV_F] * fv[b, k, FV_Y]
-    meter[b, T_LOSS] = lw
+        lw += fv[k, FV_F] * fv[k, FV_Y]
+    meter[T_LOSS] = lw
     for j in range(dof):
-        q[b, j] += h * qdot[b, j]
-    meter[b, T_TIME] += h
+        q[j] += h * qdot[j]
+    meter[T_TIME] += h
     for k in range(ne):
         acc = 0.0
         for j in range(dof):
-            acc += g[k, j] * q[b, j]
-        fv[b, k, FV_Y] = acc
+            acc += g[k, j] * q[j]
+        fv[k, FV_Y] = acc
 
 
 @njit(cache=True)

@@ -50,15 +50,13 @@ def capacity(geometry_m: float, mu: float, f_normal: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def normal_forces(
-    el: NDArray[F64], coef: NDArray[F64], av: NDArray[F64], fv: NDArray[F64], b: int
-) -> None:
-    """Write ``fv[b, k, FV_FN]``, every element's normal force from its actuator state.
+def normal_forces(el: NDArray[F64], coef: NDArray[F64], av: NDArray[F64], fv: NDArray[F64]) -> None:
+    """Write ``fv[k, FV_FN]``, every element's normal force from its actuator state.
 
     ``el[k, E_*]`` element parameters, ``coef`` actuator parameters, ``av`` actuator state.
     """
     for k in range(el.shape[0]):
-        covered = av[b, k, AV_S] >= 1.0 or av[b, k, AV_STATE] >= S3
-        fv[b, k, FV_FN] = normal_force(
-            el[k, E_FDRAG], el[k, E_AREA], coef[k, A_PRSA], covered, av[b, k, AV_P]
+        covered = av[k, AV_S] >= 1.0 or av[k, AV_STATE] >= S3
+        fv[k, FV_FN] = normal_force(
+            el[k, E_FDRAG], el[k, E_AREA], coef[k, A_PRSA], covered, av[k, AV_P]
         )
