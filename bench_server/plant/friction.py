@@ -32,6 +32,30 @@ import math
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from bench_server.plant.models.friction import (
+    L_COLUMNS,
+    L_NI,
+    L_TI,
+    L_V0M,
+    L_V0P,
+    SLIP,
+    STICK,
+    kpki,
+)
+from bench_server.plant.models.friction_columns import (
+    FV_COLUMNS,
+    FV_F,
+    FV_FN,
+    FV_MODE,
+    FV_U,
+    FV_Y,
+    FV_Z,
+)
+from bench_server.plant.models.lookup import tables
+from bench_server.plant.models.shift_element import E_COLUMNS, E_GEOM, E_KS, E_MUS
+
 if TYPE_CHECKING:
     from bench_server.plant.params import FrictionCharacteristic, KpkiParams
 
@@ -60,42 +84,66 @@ def clutch_capacity_nm(
 class KpkiFriction:
     """Extended kpki friction element (a limited PI controller on the relative speed).
 
+    One contact of :func:`bench_server.plant.models.friction.kpki`, the kernel's function:
+    the element keeps that function's state row ``fv[0, FV_*]`` and its one-contact
+    parameters (gain ``K_PI`` as the element's own gain and as the gain matrix of the stuck
+    set ``{0}``), so the equations exist once.  The kernel integrates ``z = K_PI x_I`` in
+    force units; :attr:`x_i` reads and writes it as ``z / K_PI``.
+
     :param params: PI gain, integral time, anti-windup factor and hysteresis speeds.
     :param characteristic: stick and slip levels and the contact geometry.
     """
 
-    __slots__ = (
-        "_char",
-        "_k",
-        "_kni",
-        "_ti",
-        "_v0m",
-        "_v0p",
-        "force",
-        "mode",
-        "saturated",
-        "x_i",
-    )
+    __slots__ = ("_el", "_fv", "_k", "_k_table", "_loop", "_mu")
 
     def __init__(self, params: KpkiParams, characteristic: FrictionCharacteristic) -> None:
         """Create the element stuck, with an empty integrator."""
+        el = np.zeros((1, E_COLUMNS))
+        el[0, E_GEOM] = characteristic.geometry
+        el[0, E_MUS] = characteristic.mu_static
+        el[0, E_KS] = params.k_pi
+        self._el = el
+        self._mu = tables([(characteristic.mu_slip.x, characteristic.mu_slip.y)])
+        loop = np.zeros(L_COLUMNS)
+        loop[L_TI], loop[L_NI] = params.ti_s, params.ni
+        loop[L_V0P], loop[L_V0M] = params.v0_plus, params.v0_minus
+        self._loop = loop
         self._k = params.k_pi
-        self._kni = params.k_pi * params.ni
-        self._ti = params.ti_s
-        self._v0p = params.v0_plus
-        self._v0m = params.v0_minus
-        self._char = characteristic
-        self.mode = FrictionMode.STICK
-        self.x_i = 0.0
-        self.force = 0.0
-        self.saturated = False
+        self._k_table = np.zeros((2, 1, 1))  # gain matrix per stuck set: {} and {0}
+        self._k_table[1, 0, 0] = params.k_pi
+        self._fv = np.zeros((1, FV_COLUMNS))
 
     def reset(self) -> None:
         """Return to the stuck, unloaded initial state."""
-        self.mode = FrictionMode.STICK
-        self.x_i = 0.0
-        self.force = 0.0
-        self.saturated = False
+        self._fv[:] = 0.0
+
+    @property
+    def mode(self) -> FrictionMode:
+        """Limit level of the hysteresis."""
+        return FrictionMode.STICK if self._fv[0, FV_MODE] == STICK else FrictionMode.SLIP
+
+    @mode.setter
+    def mode(self, mode: FrictionMode) -> None:
+        self._fv[0, FV_MODE] = STICK if mode is FrictionMode.STICK else SLIP
+
+    @property
+    def x_i(self) -> float:
+        """PI integrator in speed units, ``z / K_PI``."""
+        return float(self._fv[0, FV_Z]) / self._k
+
+    @x_i.setter
+    def x_i(self, value: float) -> None:
+        self._fv[0, FV_Z] = self._k * value
+
+    @property
+    def force(self) -> float:
+        """Friction force of the last step."""
+        return float(self._fv[0, FV_F])
+
+    @property
+    def saturated(self) -> bool:
+        """True if the limiter was active in the last step."""
+        return bool(self._fv[0, FV_F] != self._fv[0, FV_U])
 
     @property
     def stuck(self) -> bool:
@@ -109,23 +157,11 @@ class KpkiFriction:
         :param f_normal: normal force pressing the contact (>= 0).
         :param dt_s: step size.
         """
-        speed = -v_rel if v_rel < 0.0 else v_rel
-        if self.mode is FrictionMode.STICK:
-            if speed > self._v0p:
-                self.mode = FrictionMode.SLIP
-        elif speed < self._v0m:
-            self.mode = FrictionMode.STICK
-        char = self._char
-        if self.mode is FrictionMode.STICK:
-            lim = char.geometry * char.mu_static * f_normal
-        else:
-            lim = char.geometry * char.mu_slip(speed) * f_normal
-        u = self._k * (v_rel + self.x_i)
-        f = lim if u > lim else (-lim if u < -lim else u)
-        self.saturated = f != u
-        self.x_i += dt_s * (v_rel + (f - u) / self._kni) / self._ti
-        self.force = f
-        return f
+        fv = self._fv
+        fv[0, FV_Y] = v_rel
+        fv[0, FV_FN] = f_normal
+        kpki(self._el, self._mu, self._loop, self._k_table, fv, dt_s)
+        return float(fv[0, FV_F])
 
 
 class TanhFriction:

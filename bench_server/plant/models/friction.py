@@ -48,6 +48,7 @@ STICK, SLIP = 0, 1
 
 # entries of the loop settings loop[L_*]: integral time Ti, anti-windup Ni, hysteresis v0+, v0-
 L_TI, L_NI, L_V0P, L_V0M = range(4)
+L_COLUMNS = 4
 
 
 @njit(cache=True, inline="always")

@@ -30,6 +30,7 @@ BAR_PA = 1e5
 # area, F_drag, and the element's own kpki gain (the diagonal of the coupled loop, see
 # plant/gains.py); mu_slip(|w_rel|) of element k is the table mu[k] (models/lookup.py)
 E_GEOM, E_MUS, E_AREA, E_FDRAG, E_KS = range(5)
+E_COLUMNS = 5
 
 
 @njit(cache=True, inline="always")
