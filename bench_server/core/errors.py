@@ -2,7 +2,7 @@
 
 Every exception the project raises on purpose derives from :class:`BenchError`, so a caller
 can catch the project's own faults in one place.  Bad arguments to a function raise
-:class:`ValueError` as usual.
+:class:`ValueError`; the plant raises :class:`BenchValueError`, which is both.
 
 Scenarios:
 
@@ -19,6 +19,10 @@ from __future__ import annotations
 
 class BenchError(Exception):
     """Root of every exception raised deliberately by bench-server."""
+
+
+class BenchValueError(BenchError, ValueError):
+    """A value given to the project is wrong (an argument, a parameter, a request)."""
 
 
 class ConfigError(BenchError):
