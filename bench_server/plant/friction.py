@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from bench_server.plant.models.entry import entry
 from bench_server.plant.models.friction import (
     L_COLUMNS,
     L_NI,
@@ -94,7 +95,7 @@ class KpkiFriction:
     :param characteristic: stick and slip levels and the contact geometry.
     """
 
-    __slots__ = ("_el", "_fv", "_k", "_k_table", "_loop", "_mu")
+    __slots__ = ("_el", "_fv", "_k", "_k_table", "_kpki", "_loop", "_mu")
 
     def __init__(self, params: KpkiParams, characteristic: FrictionCharacteristic) -> None:
         """Create the element stuck, with an empty integrator."""
@@ -112,6 +113,7 @@ class KpkiFriction:
         self._k_table = np.zeros((2, 1, 1))  # gain matrix per stuck set: {} and {0}
         self._k_table[1, 0, 0] = params.k_pi
         self._fv = np.zeros((1, FV_COLUMNS))
+        self._kpki = entry(kpki, el, self._mu, loop, self._k_table, self._fv, 0.0)
 
     def reset(self) -> None:
         """Return to the stuck, unloaded initial state."""
@@ -160,7 +162,7 @@ class KpkiFriction:
         fv = self._fv
         fv[0, FV_Y] = v_rel
         fv[0, FV_FN] = f_normal
-        kpki(self._el, self._mu, self._loop, self._k_table, fv, dt_s)
+        self._kpki(self._el, self._mu, self._loop, self._k_table, fv, dt_s)
         return float(fv[0, FV_F])
 
 

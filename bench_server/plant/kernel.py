@@ -14,13 +14,12 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import typeof
-from numba.core.registry import CPUDispatcher
 
 from bench_server.plant.bench import Matrices, initial_speeds
 from bench_server.plant.models.actuator import AV_P, AV_POST, AV_PRE, AV_S, AV_STATE, S1, S3
 from bench_server.plant.models.bench import Coeffs, Schedule, State, new_state, pack, run_cycles
 from bench_server.plant.models.dyno import D_TINM, D_TOUTM
+from bench_server.plant.models.entry import entry
 from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_Y
 from bench_server.plant.models.gear_train import T_LOSS, T_TIME, kinetic, slips
 from bench_server.plant.models.pure import uncompiled
@@ -40,16 +39,11 @@ def _entry(run: Any, coeffs: Coeffs, state: State) -> Any:
 
     Numba types every argument of every call (slow for named tuples: tens of microseconds
     per cycle); the containers' types never change for one bench, so the overload is
-    looked up once.  An uncompiled ``run`` (the reference) is returned as it is.
+    looked up once (:func:`~bench_server.plant.models.entry.entry`).
     """
-    if not isinstance(run, CPUDispatcher):
-        return run
     flag, value = np.zeros((1, 1), dtype=np.bool_), np.zeros((1, 1))
     sched = Schedule(np.zeros((1, 1, 1)), flag, flag, value, value)
-    args = (coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1)))
-    sig = tuple(typeof(a) for a in args)  # type: ignore[no-untyped-call]
-    run.compile(sig)
-    return run.overloads[sig].entry_point  # type: ignore[attr-defined]
+    return entry(run, coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1)))
 
 
 class BatchBench:
