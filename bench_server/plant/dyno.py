@@ -1,6 +1,8 @@
-"""Dynamometers of the bench: input machine in torque control, output machine in speed control.
+"""Parameters of the dynamometers: input machine in torque, output machine in speed control.
 
-Both machines are induction dynamometers whose rotor inertia adds to the shaft they drive.
+The machines' equations are :func:`bench_server.plant.models.dyno.input_machine` and
+:func:`~bench_server.plant.models.dyno.output_machine`.  In words: both machines are
+induction dynamometers whose rotor inertia adds to the shaft they drive.
 Their electrical torque follows its demand through a first-order lag ``tau_T``; the demand is
 limited to ``+-torque_max_nm``.
 
@@ -41,69 +43,3 @@ class OutputDynoParams:
     kp_nm_s_rad: float = 60.0
     ti_s: float = 0.1
     torque_time_constant_s: float = 0.002
-
-
-class InputDyno:
-    """Input machine: limited torque demand through a first-order lag."""
-
-    __slots__ = ("params", "torque_nm")
-
-    def __init__(self, params: InputDynoParams) -> None:
-        """Start with zero torque."""
-        self.params = params
-        self.torque_nm = 0.0
-
-    def reset(self) -> None:
-        """Zero torque."""
-        self.torque_nm = 0.0
-
-    def step(self, torque_set_nm: float, w_rad_s: float, enabled: bool, dt_s: float) -> float:
-        """Return this step's machine torque and advance its lag."""
-        p = self.params
-        t = self.torque_nm
-        if enabled:
-            dem = torque_set_nm
-            t_max = p.torque_max_nm
-            dem = t_max if dem > t_max else (-t_max if dem < -t_max else dem)
-            hi = p.speed_limiter_nm_s_rad * (p.speed_max_rad_s - w_rad_s)
-            lo = -p.speed_limiter_nm_s_rad * (p.speed_max_rad_s + w_rad_s)
-            dem = hi if dem > hi else (lo if dem < lo else dem)
-        else:
-            dem = 0.0
-        self.torque_nm = t + dt_s * (dem - t) / p.torque_time_constant_s
-        return t
-
-
-class OutputDyno:
-    """Output machine: PI speed control with torque limit and torque lag."""
-
-    __slots__ = ("params", "torque_nm", "x_i")
-
-    NI = 0.9
-
-    def __init__(self, params: OutputDynoParams) -> None:
-        """Start with zero torque and an empty integrator."""
-        self.params = params
-        self.torque_nm = 0.0
-        self.x_i = 0.0
-
-    def reset(self) -> None:
-        """Zero torque and integrator."""
-        self.torque_nm = 0.0
-        self.x_i = 0.0
-
-    def step(self, w_set_rad_s: float, w_rad_s: float, enabled: bool, dt_s: float) -> float:
-        """Return this step's machine torque and advance the controller and the lag."""
-        p = self.params
-        t = self.torque_nm
-        if enabled:
-            e = w_set_rad_s - w_rad_s
-            u = p.kp_nm_s_rad * (e + self.x_i)
-            t_max = p.torque_max_nm
-            dem = t_max if u > t_max else (-t_max if u < -t_max else u)
-            self.x_i += dt_s * (e + (dem - u) / (p.kp_nm_s_rad * self.NI)) / p.ti_s
-        else:
-            dem = 0.0
-            self.x_i = 0.0
-        self.torque_nm = t + dt_s * (dem - t) / p.torque_time_constant_s
-        return t

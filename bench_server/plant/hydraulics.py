@@ -50,9 +50,31 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
-from bench_server.plant.pt2 import Pt2
+import numpy as np
+
+from bench_server.core.errors import BenchValueError
+from bench_server.plant.models.actuator import (
+    A_A0,
+    A_D0,
+    A_DPA,
+    A_DPD,
+    A_PB,
+    AV_COLUMNS,
+    AV_P,
+    AV_POST,
+    AV_PRE,
+    AV_PSET,
+    AV_S,
+    AV_STATE,
+    actuator,
+    actuator_coeffs,
+    moore_output,
+)
+from bench_server.plant.models.entry import entry
 
 if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
     from bench_server.plant.params import ActuatorParams
 
 
@@ -90,39 +112,31 @@ EDGES: dict[Transition, tuple[ActuatorState, ActuatorState]] = {
     Transition.T43: (ActuatorState.S4, ActuatorState.S3),
 }
 
-_S1, _S2, _S3, _S4 = ActuatorState.S1, ActuatorState.S2, ActuatorState.S3, ActuatorState.S4
+_S1, _S3 = ActuatorState.S1, ActuatorState.S3
+#: the kernel's state numbers 0..3 as ActuatorState, and the transition of each edge
+_STATES = tuple(ActuatorState)
+_FIRED = {(_STATES.index(a), _STATES.index(b)): tr for tr, (a, b) in EDGES.items()}
 
 
 class ClutchActuator:
     """Hydraulic actuator of one shift element (sans-I/O, fixed step).
 
+    One actuator of :func:`bench_server.plant.models.actuator.actuator`, the kernel's
+    function: the object keeps that function's parameter row and state row ``av[0, AV_*]``
+    and calls it, so the equations exist once.
+
     :param params: validated actuator parameters.
     """
 
-    __slots__ = (
-        "_a0",
-        "_d0",
-        "_p",
-        "_post",
-        "_pre",
-        "last_transition",
-        "p_set_bar",
-        "pressure_bar",
-        "s",
-        "state",
-    )
+    __slots__ = ("_actuator", "_av", "_cmd", "_coef", "_p", "_valve", "last_transition")
 
     def __init__(self, params: ActuatorParams) -> None:
         """Build the actuator at rest in S1."""
         self._p = params
-        self._a0 = params.p_rs_apply_bar - params.dp_rs_apply_bar
-        self._d0 = params.p_rs_release_bar - params.dp_rs_release_bar
-        self._pre = Pt2(params.pre_gap)
-        self._post = Pt2(params.post_gap)
-        self.state = _S1
-        self.s = 0.0
-        self.p_set_bar = 0.0
-        self.pressure_bar = params.p_base_bar
+        self._coef, self._valve = actuator_coeffs([params])
+        self._av = np.zeros((1, AV_COLUMNS))
+        self._cmd = np.zeros(1)
+        self._actuator = entry(actuator, self._coef, self._valve, self._av, self._cmd, True, 0.0)
         self.last_transition: Transition | None = None
         self.reset()
 
@@ -130,6 +144,26 @@ class ClutchActuator:
     def params(self) -> ActuatorParams:
         """The parameters this actuator was built with."""
         return self._p
+
+    @property
+    def state(self) -> ActuatorState:
+        """Active step of the Moore machine."""
+        return _STATES[int(self._av[0, AV_STATE])]
+
+    @property
+    def s(self) -> float:
+        """Gap variable in [0, 1]."""
+        return float(self._av[0, AV_S])
+
+    @property
+    def p_set_bar(self) -> float:
+        """Target pressure of the last step's valve command (zero without supply)."""
+        return float(self._av[0, AV_PSET])
+
+    @property
+    def pressure_bar(self) -> float:
+        """Pressure after the last step."""
+        return float(self._av[0, AV_P])
 
     def reset(
         self,
@@ -143,22 +177,26 @@ class ClutchActuator:
         :param s: initial gap variable in [0, 1] (used by S2 and S4, e.g. a residual
             pressure: paper Fig. 5 scenario II starts in S4).
         :param pressure_bar: initial pressure; defaults to the state's Moore output.
-        :raises ValueError: if ``s`` is outside [0, 1].
+        :raises BenchValueError: if ``s`` is outside [0, 1].
         """
         if not 0.0 <= s <= 1.0:
-            raise ValueError(f"s must lie in [0, 1], got {s}")
+            raise BenchValueError(f"s must lie in [0, 1], got {s}")
         if state is _S1:
             s = 0.0
         elif state is _S3:
             s = 1.0
-        self.state = state
-        self.s = s
-        self.p_set_bar = 0.0
+        av = self._av[0]
+        av[:] = 0.0
+        av[AV_STATE] = _STATES.index(state)
+        av[AV_S] = s
         self.last_transition = None
         p0 = self.moore_output() if pressure_bar is None else pressure_bar
-        self._pre.reset(p0)
-        self._post.reset(p0)
-        self.pressure_bar = p0
+        av[AV_PRE] = av[AV_POST] = av[AV_P] = p0
+
+    @property
+    def rows(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The kernel's parameter row ``coef[0, A_*]`` and state row ``av[0, AV_*]`` (live)."""
+        return self._coef, self._av
 
     def target_pressure_bar(self, valve_command_ma: float) -> float:
         """Return p_set for a valve command, from the valve lookup table."""
@@ -166,39 +204,9 @@ class ClutchActuator:
 
     def moore_output(self) -> float:
         """Return the pressure level the active state asks for (before the PT2 pair)."""
-        st = self.state
-        if st is _S1:
-            return self._p.p_base_bar
-        if st is _S2:
-            return self._a0 + self._p.dp_rs_apply_bar * self.s
-        if st is _S3:
-            return self.p_set_bar
-        return self._d0 + self._p.dp_rs_release_bar * self.s
-
-    def _transition(self, p_set: float) -> Transition | None:
-        p = self._p
-        st, s = self.state, self.s
-        if st is _S1:
-            return Transition.T12 if p_set >= self._a0 else None
-        if st is _S2:
-            if p_set >= p.p_rs_apply_bar and s >= 1.0:
-                return Transition.T23
-            if p_set < p.p_rs_release_bar and s > 0.0:
-                return Transition.T24
-            if p_set <= p.p_base_bar and s <= 0.0:
-                return Transition.T21
-            return None
-        if st is _S3:
-            return Transition.T34 if p_set < p.p_rs_release_bar else None
-        if p_set >= p.p_rs_apply_bar:
-            if s >= 1.0:
-                return Transition.T43
-            if s > 0.0:
-                return Transition.T42
-            return None
-        if p_set < p.p_rs_release_bar and s <= 0.0:
-            return Transition.T41
-        return None
+        av, c = self._av[0], self._coef[0]
+        levels = (c[A_PB], c[A_A0], c[A_DPA], c[A_D0], c[A_DPD])
+        return float(moore_output.py_func(int(av[AV_STATE]), av[AV_S], av[AV_PSET], levels))
 
     def step(self, valve_command_ma: float, dt_s: float, supply: bool = True) -> float:
         """Advance one fixed step with the given valve command; return the pressure in bar.
@@ -208,29 +216,12 @@ class ClutchActuator:
         :param supply: oil supply available; without it p_set and every state's target
             pressure are zero, so the actuator releases and the pressure decays to zero.
         """
-        p = self._p
-        p_set = p.valve(valve_command_ma) if supply else 0.0
-        self.p_set_bar = p_set
-        tr = self._transition(p_set)
-        self.last_transition = tr
-        if tr is not None:
-            self.state = EDGES[tr][1]
-        st = self.state
-        if st is _S2:
-            self.s = min(1.0, self.s + dt_s / p.t_gap_s)
-        elif st is _S4:
-            self.s = max(0.0, self.s - dt_s / p.t_gap_s)
-        target = self.moore_output() if supply else 0.0
-        y_pre = self._pre.step(target, dt_s)
-        y_post = self._post.step(target, dt_s)
-        s = self.s
-        pressure = (1.0 - s) * y_pre + s * y_post
-        if pressure < 0.0:
-            pressure = 0.0
-        elif pressure > p.p_max_bar:
-            pressure = p.p_max_bar
-        self.pressure_bar = pressure
-        return pressure
+        av = self._av
+        before = int(av[0, AV_STATE])
+        self._cmd[0] = valve_command_ma
+        self._actuator(self._coef, self._valve, av, self._cmd, bool(supply), dt_s)
+        self.last_transition = _FIRED.get((before, int(av[0, AV_STATE])))
+        return float(av[0, AV_P])
 
 
 def valve_command_for(params: ActuatorParams, p_set_bar: float) -> float:

@@ -21,8 +21,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from bench_server.plant.hydraulics import ActuatorState, ClutchActuator
-from bench_server.plant.models.shift_element import BAR_PA, capacity, normal_force
+import numpy as np
+
+from bench_server.plant.hydraulics import ClutchActuator
+from bench_server.plant.models.friction_columns import FV_COLUMNS, FV_FN
+from bench_server.plant.models.shift_element import (
+    BAR_PA,
+    E_AREA,
+    E_COLUMNS,
+    E_FDRAG,
+    E_GEOM,
+    E_MUS,
+    capacity,
+    normal_force,
+    normal_forces,
+)
 
 if TYPE_CHECKING:
     from bench_server.plant.lookup import LookupTable
@@ -77,14 +90,23 @@ class ShiftElementParams:
 
 
 class ShiftElement:
-    """Actuator and normal force of one element (its friction runs in the coupled loop)."""
+    """Actuator and normal force of one element (its friction runs in the coupled loop).
 
-    __slots__ = ("actuator", "f_normal_n", "params", "torque_nm")
+    The normal force is :func:`bench_server.plant.models.shift_element.normal_forces`, the
+    kernel's function, on this element's rows.
+    """
+
+    __slots__ = ("_el", "_fv", "actuator", "f_normal_n", "params", "torque_nm")
 
     def __init__(self, params: ShiftElementParams) -> None:
         """Build the element open and at rest."""
         self.params = params
         self.actuator = ClutchActuator(params.actuator)
+        el = np.zeros((1, E_COLUMNS))
+        el[0, E_GEOM], el[0, E_MUS] = params.geometry_m, params.mu_static
+        el[0, E_AREA], el[0, E_FDRAG] = params.piston_area_m2, params.f_drag_n
+        self._el = el
+        self._fv = np.zeros((1, FV_COLUMNS))
         self.f_normal_n = params.f_drag_n
         self.torque_nm = 0.0
 
@@ -96,10 +118,6 @@ class ShiftElement:
 
     def normal_force_n(self) -> float:
         """Return the normal force from the actuator's pressure and gap state (the kernel's)."""
-        act = self.actuator
-        p = self.params
-        covered = act.s >= 1.0 or act.state is ActuatorState.S3 or act.state is ActuatorState.S4
-        f_n = normal_force(
-            p.f_drag_n, p.piston_area_m2, p.actuator.p_rs_apply_bar, covered, act.pressure_bar
-        )
-        return float(f_n)
+        coef, av = self.actuator.rows
+        normal_forces(self._el, coef, av, self._fv)
+        return float(self._fv[0, FV_FN])

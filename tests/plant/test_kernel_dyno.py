@@ -30,7 +30,7 @@ def params(bench_params: BenchParams) -> BenchParams:
 
 @pytest.fixture(params=["kernel", "reference"])
 def engine(request: pytest.FixtureRequest) -> str:
-    """The kernel the server runs, and the reference engine's InputDyno/OutputDyno."""
+    """The kernel the server runs, and the reference engine (its functions uncompiled)."""
     return str(request.param)
 
 

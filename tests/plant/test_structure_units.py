@@ -8,14 +8,24 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from bench_server.plant.dyno import InputDyno, InputDynoParams, OutputDyno, OutputDynoParams
+from bench_server.plant.dyno import InputDynoParams, OutputDynoParams
 from bench_server.plant.gearset import GearTrain, GearTrainError, GearTrainSpec
+from bench_server.plant.hydraulics import ActuatorState
 from bench_server.plant.kernel import ReferenceBench
 from bench_server.plant.lookup import LookupTable
+from bench_server.plant.models.actuator import pt2
+from bench_server.plant.models.dyno import (
+    D_TIN,
+    D_TOUT,
+    D_XOUT,
+    DYNO_STATES,
+    dyno_coeffs,
+    input_machine,
+    output_machine,
+)
 from bench_server.plant.params import ActuatorParams, Pt2Params
 from bench_server.plant.poles import euler_check, k_pi_min, kpki_poles
 from bench_server.plant.ports import PlantInputs
-from bench_server.plant.pt2 import Pt2
 from bench_server.plant.shift_element import ShiftElement
 
 if TYPE_CHECKING:
@@ -57,15 +67,15 @@ def test_reset_after_a_run_is_a_new_bench_on_both_engines(bench_params: BenchPar
 
 
 def test_new_components_start_at_rest() -> None:
-    pt2 = Pt2(Pt2Params(100.0, 0.9), 2.0)
-    assert (pt2.y, pt2.dy) == (2.0, 0.0)
-    assert pt2.step(2.0, 1e-4) == 2.0  # at rest at its input: stays
-    di, do = InputDyno(InputDynoParams()), OutputDyno(OutputDynoParams())
-    assert di.torque_nm == 0.0
-    assert (do.torque_nm, do.x_i) == (0.0, 0.0)
-    assert di.step(0.0, 0.0, True, 1e-4) == 0.0
-    assert do.step(0.0, 0.0, True, 1e-4) == 0.0
-    assert (do.torque_nm, do.x_i) == (0.0, 0.0)
+    # the kernel's functions, as the bench and the actuator run them
+    w = Pt2Params(100.0, 0.9)
+    w2, d = w.omega_rad_s**2, 2.0 * w.damping * w.omega_rad_s
+    assert pt2(2.0, 0.0, 2.0, w2, d, 1e-4) == (2.0, 0.0)  # at rest at its input: stays
+    dp = dyno_coeffs(InputDynoParams(), OutputDynoParams())
+    dyn = np.zeros(DYNO_STATES)  # both machines at zero torque, integrator empty
+    assert input_machine(dp, dyn, 0.0, True, 0.0, 1e-4) == 0.0
+    assert output_machine(dp, dyn, 0.0, True, 0.0, 1e-4) == 0.0
+    assert (dyn[D_TIN], dyn[D_TOUT], dyn[D_XOUT]) == (0.0, 0.0, 0.0)
 
 
 def test_a_new_or_reset_shift_element_is_open(bench_params: BenchParams) -> None:
@@ -78,6 +88,17 @@ def test_a_new_or_reset_shift_element_is_open(bench_params: BenchParams) -> None
     el.reset()
     assert (el.f_normal_n, el.torque_nm) == (p.f_drag_n, 0.0)
     assert (el.actuator.state, el.actuator.s) == ("S1", 0.0)
+    assert el.normal_force_n() == p.f_drag_n
+
+
+def test_shift_element_normal_force_once_the_gap_is_covered(bench_params: BenchParams) -> None:
+    p = bench_params.elements[0]
+    el = ShiftElement(p)
+    el.actuator.reset(ActuatorState.S3, pressure_bar=10.0)
+    excess = 10.0 - p.actuator.p_rs_apply_bar
+    assert el.normal_force_n() == p.f_drag_n + p.piston_area_m2 * excess * 1e5
+    el.actuator.reset(ActuatorState.S2, 0.5, pressure_bar=10.0)  # plunger still in the gap
+    assert el.normal_force_n() == p.f_drag_n
 
 
 def test_default_valve_is_linear_0_to_1000_ma_for_0_to_16_bar() -> None:
