@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.dyno import InputDynoParams, OutputDynoParams
 from bench_server.plant.gains import gain_table, inverse_inertia, single_gains
 
@@ -58,12 +59,14 @@ class BenchParams:
         """Check that the elements match the gear train and the cycle is whole substeps."""
         names = tuple(e.name for e in self.elements)
         if names != self.train.element_names:
-            raise ValueError(
+            raise BenchValueError(
                 f"elements {names} do not match the gear train's {self.train.element_names}"
             )
         n = self.cycle_s / self.h_s
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
-            raise ValueError(f"cycle_s {self.cycle_s} is not a whole number of substeps {self.h_s}")
+            raise BenchValueError(
+                f"cycle_s {self.cycle_s} is not a whole number of substeps {self.h_s}"
+            )
 
     @property
     def substeps(self) -> int:

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.lookup import LookupTable
 
 if TYPE_CHECKING:
@@ -58,28 +59,28 @@ class Defect:
     def checked(self, element_names: Sequence[str]) -> Defect:
         """Return the defect with its factor filled in.
 
-        :raises ValueError: naming what is wrong (kind, element or factor).
+        :raises BenchValueError: naming what is wrong (kind, element or factor).
         """
         if self.kind not in KINDS:
-            raise ValueError(f"unknown defect {self.kind!r}; defects: {', '.join(KINDS)}")
+            raise BenchValueError(f"unknown defect {self.kind!r}; defects: {', '.join(KINDS)}")
         if self.kind == "speed_sensor_dropout":
             if self.element not in SENSORS:
-                raise ValueError(
+                raise BenchValueError(
                     f"speed_sensor_dropout needs a sensor ({', '.join(SENSORS)}), "
                     f"got {self.element!r}"
                 )
             if self.factor is not None:
-                raise ValueError("speed_sensor_dropout takes no factor")
+                raise BenchValueError("speed_sensor_dropout takes no factor")
             return self
         if self.element not in element_names:
-            raise ValueError(
+            raise BenchValueError(
                 f"{self.kind} needs a shift element ({', '.join(element_names)}), "
                 f"got {self.element!r}"
             )
         factor = KINDS[self.kind] if self.factor is None else self.factor
         assert factor is not None
         if not 0.0 < factor <= 10.0:
-            raise ValueError(f"{self.kind} factor must be in (0, 10], got {factor:g}")
+            raise BenchValueError(f"{self.kind} factor must be in (0, 10], got {factor:g}")
         return replace(self, factor=factor)
 
 
@@ -117,7 +118,7 @@ def _with(e: ShiftElementParams, d: Defect) -> ShiftElementParams:
 def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
     """Return the bench parameters of a unit with ``defects`` (sensor dropouts are not).
 
-    :raises ValueError: for an unknown kind, element or sensor, or a bad factor.
+    :raises BenchValueError: for an unknown kind, element or sensor, or a bad factor.
     """
     names = params.train.element_names
     elements = list(params.elements)

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.models.entry import entry
 from bench_server.plant.models.friction import (
     L_COLUMNS,
@@ -73,12 +74,12 @@ def clutch_capacity_nm(
 ) -> float:
     """Return the torque capacity ``T_cap = N (r_i + r_a)/2 mu F_N`` of paper eq. 6.
 
-    :raises ValueError: for a non-positive surface count or radii with ``r_inner > r_outer``.
+    :raises BenchValueError: for a non-positive surface count or radii with ``r_inner > r_outer``.
     """
     if n_surfaces <= 0:
-        raise ValueError(f"n_surfaces must be positive, got {n_surfaces}")
+        raise BenchValueError(f"n_surfaces must be positive, got {n_surfaces}")
     if not 0.0 <= r_inner_m <= r_outer_m:
-        raise ValueError(f"need 0 <= r_inner <= r_outer, got {r_inner_m}, {r_outer_m}")
+        raise BenchValueError(f"need 0 <= r_inner <= r_outer, got {r_inner_m}, {r_outer_m}")
     return n_surfaces * (r_inner_m + r_outer_m) / 2.0 * mu * f_normal_n
 
 
@@ -178,7 +179,7 @@ class TanhFriction:
     def __init__(self, v0: float, characteristic: FrictionCharacteristic) -> None:
         """Create the model; it has no internal state besides the last force."""
         if v0 <= 0.0:
-            raise ValueError(f"v0 must be positive, got {v0}")
+            raise BenchValueError(f"v0 must be positive, got {v0}")
         self._v0 = v0
         self._char = characteristic
         self.force = 0.0

@@ -29,6 +29,8 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from bench_server.core.errors import BenchValueError
+
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
@@ -76,7 +78,7 @@ class GearTrainSpec:
     gears: tuple[tuple[str, tuple[str, ...]], ...]
 
 
-class GearTrainError(ValueError):
+class GearTrainError(BenchValueError):
     """The structure or a gear is ill-posed; the message names the gear and elements.
 
     :param field: dotted config field at fault (e.g. ``gearset.gears.3``).

@@ -229,7 +229,7 @@ def valve_command_for(params: ActuatorParams, p_set_bar: float) -> float:
 
     Inverts the valve table on its first rising segment that contains ``p_set_bar``.
 
-    :raises ValueError: if the valve table never gives that pressure.
+    :raises BenchValueError: if the valve table never gives that pressure.
     """
     xs, ys = params.valve.x, params.valve.y
     for i in range(1, len(xs)):
@@ -240,4 +240,4 @@ def valve_command_for(params: ActuatorParams, p_set_bar: float) -> float:
             return xs[i - 1] + (xs[i] - xs[i - 1]) * (p_set_bar - y0) / (y1 - y0)
     if ys[-1] == p_set_bar:
         return xs[-1]
-    raise ValueError(f"the valve table never gives {p_set_bar} bar")
+    raise BenchValueError(f"the valve table never gives {p_set_bar} bar")

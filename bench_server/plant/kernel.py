@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench_server.core.errors import BenchValueError
 from bench_server.plant.bench import Matrices, initial_speeds
 from bench_server.plant.models.actuator import AV_P, AV_POST, AV_PRE, AV_S, AV_STATE, S1, S3
 from bench_server.plant.models.bench import Coeffs, Schedule, State, new_state, pack, run_cycles
@@ -64,7 +65,7 @@ class BatchBench:
     def __init__(self, params: BenchParams, n: int = 1) -> None:
         """Allocate the state of ``n`` benches at rest."""
         if n < 1:
-            raise ValueError(f"need at least one bench, got {n}")
+            raise BenchValueError(f"need at least one bench, got {n}")
         self.params = params
         self.mx = Matrices(params)
         self.coeffs = pack(params, self.mx)
@@ -133,11 +134,11 @@ class BatchBench:
         """
         nc = cmd.shape[1]
         if cmd.shape != (self.n, nc, self.ne):
-            raise ValueError(f"cmd must have shape (n, cycles, {self.ne}), got {cmd.shape}")
+            raise BenchValueError(f"cmd must have shape (n, cycles, {self.ne}), got {cmd.shape}")
         for name, arr in (("pump", pump), ("enabled", enabled), ("torque_set_nm", torque_set_nm),
                           ("speed_set_rad_s", speed_set_rad_s)):  # fmt: skip
             if arr.shape != (self.n, nc):
-                raise ValueError(f"{name} must have shape {(self.n, nc)}, got {arr.shape}")
+                raise BenchValueError(f"{name} must have shape {(self.n, nc)}, got {arr.shape}")
         rec = np.zeros((self.n, nc if record else 0, 7 + 3 * self.ne))
         sched = Schedule(
             np.ascontiguousarray(cmd, dtype=F64),
@@ -158,16 +159,16 @@ class BatchBench:
         ``.element``, ``.mu``: actuator, valve, friction coefficients).  The gear train and
         the dynos must be the same.
 
-        :raises ValueError: if the gear train differs or a table changes its length.
+        :raises BenchValueError: if the gear train differs or a table changes its length.
         """
         if params.train != self.params.train:
-            raise ValueError("set_params cannot change the gear train")
+            raise BenchValueError("set_params cannot change the gear train")
         new = pack(params, self.mx)
         names = ("actuator", "valve", "element", "mu")
         for name in names:
             old, arr = getattr(self.coeffs, name), getattr(new, name)
             if arr.shape != old.shape:
-                raise ValueError(
+                raise BenchValueError(
                     f"set_params: table {name} changed shape {old.shape} -> {arr.shape}"
                 )
         for name in names:
@@ -180,11 +181,11 @@ class BatchBench:
         The lockstep path of a sweep: one kernel call for ``n`` benches per cycle.
         """
         if len(inputs) != self.n:
-            raise ValueError(f"{len(inputs)} inputs for {self.n} benches")
+            raise BenchValueError(f"{len(inputs)} inputs for {self.n} benches")
         n, ne = self.n, self.ne
         cmd = np.array([i.valve_command_ma for i in inputs], dtype=F64)
         if cmd.shape != (n, ne):
-            raise ValueError(f"valve commands must be {ne} per bench, got shape {cmd.shape}")
+            raise BenchValueError(f"valve commands must be {ne} per bench, got shape {cmd.shape}")
         self.run(
             cmd.reshape(n, 1, ne),
             np.array([[i.pump_on] for i in inputs], dtype=np.bool_),
@@ -251,7 +252,7 @@ class FastBench(BatchBench):
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         """Advance one cycle; return the outputs at its end."""
         if len(inputs.valve_command_ma) != self.ne:
-            raise ValueError(
+            raise BenchValueError(
                 f"{len(inputs.valve_command_ma)} valve commands for {self.ne} elements"
             )
         one = np.ones((1, 1))

@@ -11,6 +11,8 @@ from bisect import bisect_right
 from dataclasses import dataclass
 from itertools import pairwise
 
+from bench_server.core.errors import BenchValueError
+
 
 @dataclass(frozen=True, slots=True)
 class LookupTable:
@@ -18,7 +20,7 @@ class LookupTable:
 
     :param x: strictly increasing breakpoints (at least one).
     :param y: values at the breakpoints, same length as ``x``.
-    :raises ValueError: if the lengths differ, the table is empty, or ``x`` is not strictly
+    :raises BenchValueError: if the lengths differ, the table is empty, or ``x`` is not strictly
         increasing.
     """
 
@@ -28,11 +30,11 @@ class LookupTable:
     def __post_init__(self) -> None:
         """Check the breakpoints once, so that evaluation needs no checks."""
         if len(self.x) != len(self.y):
-            raise ValueError(f"x has {len(self.x)} entries but y has {len(self.y)}")
+            raise BenchValueError(f"x has {len(self.x)} entries but y has {len(self.y)}")
         if not self.x:
-            raise ValueError("a lookup table needs at least one breakpoint")
+            raise BenchValueError("a lookup table needs at least one breakpoint")
         if any(b <= a for a, b in pairwise(self.x)):
-            raise ValueError("x must be strictly increasing")
+            raise BenchValueError("x must be strictly increasing")
 
     @classmethod
     def constant(cls, value: float) -> LookupTable:

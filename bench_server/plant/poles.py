@@ -18,14 +18,16 @@ from __future__ import annotations
 import cmath
 from dataclasses import dataclass
 
+from bench_server.core.errors import BenchValueError
+
 
 def kpki_poles(mass: float, k_pi: float, ti_s: float) -> tuple[complex, complex]:
     """Return the two closed-loop poles (1/s) of eq. 9, the slower one first.
 
-    :raises ValueError: if any argument is not positive.
+    :raises BenchValueError: if any argument is not positive.
     """
     if mass <= 0.0 or k_pi <= 0.0 or ti_s <= 0.0:
-        raise ValueError(f"mass, k_pi and ti_s must be positive, got {mass}, {k_pi}, {ti_s}")
+        raise BenchValueError(f"mass, k_pi and ti_s must be positive, got {mass}, {k_pi}, {ti_s}")
     a = k_pi / mass / 2.0
     root = cmath.sqrt(a * a - k_pi / mass / ti_s)
     return (-a + root, -a - root)
@@ -34,10 +36,10 @@ def kpki_poles(mass: float, k_pi: float, ti_s: float) -> tuple[complex, complex]
 def k_pi_min(mass: float, ti_s: float) -> float:
     """Return the smallest K_PI with real poles, ``4 m / Ti``.
 
-    :raises ValueError: if an argument is not positive.
+    :raises BenchValueError: if an argument is not positive.
     """
     if mass <= 0.0 or ti_s <= 0.0:
-        raise ValueError(f"mass and ti_s must be positive, got {mass}, {ti_s}")
+        raise BenchValueError(f"mass and ti_s must be positive, got {mass}, {ti_s}")
     return 4.0 * mass / ti_s
 
 
@@ -59,10 +61,10 @@ class EulerCheck:
 def euler_check(poles: tuple[complex, ...], h_s: float) -> EulerCheck:
     """Check the explicit-Euler stability domain for ``poles`` at step ``h_s``.
 
-    :raises ValueError: if ``h_s`` is not positive.
+    :raises BenchValueError: if ``h_s`` is not positive.
     """
     if h_s <= 0.0:
-        raise ValueError(f"h_s must be positive, got {h_s}")
+        raise BenchValueError(f"h_s must be positive, got {h_s}")
     habs = tuple(h_s * abs(p) for p in poles)
     stable = all(abs(1.0 + h_s * p) < 1.0 for p in poles)
     no_flip = all(abs(p.imag) == 0.0 and h_s * abs(p) < 1.0 for p in poles) and stable

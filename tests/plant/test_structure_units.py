@@ -301,3 +301,13 @@ def test_actuator_reset_defaults() -> None:
     act.step(900.0, 1e-4)
     act.reset(ActuatorState.S4)  # the default s is 0: the plunger back
     assert (act.state, act.s, act.p_set_bar, act.last_transition) == ("S4", 0.0, 0.0, None)
+
+
+def test_plant_value_errors_are_bench_errors_and_value_errors() -> None:
+    from bench_server.core.errors import BenchError, BenchValueError
+
+    assert issubclass(GearTrainError, BenchValueError)
+    with pytest.raises(BenchValueError, match="strictly increasing") as e:
+        LookupTable((1.0, 0.0), (0.0, 1.0))
+    assert isinstance(e.value, BenchError)
+    assert isinstance(e.value, ValueError)
