@@ -8,7 +8,9 @@ holds ``N (r_i + r_a)/2`` so that the limit is the clutch capacity of eq. 6.
 
 Three models:
 
-* :class:`KpkiFriction` -- the extended kpki model (paper Figs. 7 and 8, DOMAIN.md 2.2)::
+* :class:`KpkiFriction` -- the extended kpki model (paper Figs. 7 and 8, docs/models.md),
+  one contact of the kernel's :func:`bench_server.plant.models.friction.kpki`.  In the
+  paper's terms (the function integrates ``z = K_PI x_I``)::
 
       u      = K_PI (v_rel + x_I)
       F_lim  = F_stick            in STICK mode,  mu_slip(|v_rel|) geometry F_N in SLIP mode
@@ -56,7 +58,7 @@ from bench_server.plant.models.friction_columns import (
     FV_Z,
 )
 from bench_server.plant.models.lookup import tables
-from bench_server.plant.models.shift_element import E_COLUMNS, E_GEOM, E_KS, E_MUS
+from bench_server.plant.models.shift_element import E_COLUMNS, E_GEOM, E_KS, E_MUS, capacity
 
 if TYPE_CHECKING:
     from bench_server.plant.params import FrictionCharacteristic, KpkiParams
@@ -80,7 +82,7 @@ def clutch_capacity_nm(
         raise BenchValueError(f"n_surfaces must be positive, got {n_surfaces}")
     if not 0.0 <= r_inner_m <= r_outer_m:
         raise BenchValueError(f"need 0 <= r_inner <= r_outer, got {r_inner_m}, {r_outer_m}")
-    return n_surfaces * (r_inner_m + r_outer_m) / 2.0 * mu * f_normal_n
+    return float(capacity.py_func(n_surfaces * (r_inner_m + r_outer_m) / 2.0, mu, f_normal_n))
 
 
 class KpkiFriction:

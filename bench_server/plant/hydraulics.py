@@ -11,7 +11,7 @@ S3      fully applied                               p_set
 S4      release plateau, plunger returns            p_d(s) = p_rs^d - dp_rs^d (1 - s)
 ======  ==========================================  =====================================
 
-Transitions, exactly paper Table 1 (DOMAIN.md 4.2), p_set from the valve lookup table:
+Transitions, exactly paper Table 1 (docs/models.md), p_set from the valve lookup table:
 
 ======  =====  =====  ========================  ==========
 name    from   to     condition on p_set        on s

@@ -2,7 +2,7 @@
 
 These are plain dataclasses: ``bench_server.config`` validates the TOML files with pydantic
 and builds these records; the plant never sees pydantic.  The defaults are the engineering
-estimates of DOMAIN.md section 5.5 (actuator) and the paper's friction set-up (section 2.2).
+estimates of docs/configuration.md (actuator) and the paper's friction set-up (section 2.2).
 """
 
 from __future__ import annotations
@@ -10,6 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from bench_server.plant.lookup import LookupTable
+from bench_server.plant.models.shift_element import capacity
+
+#: eq. 6 uncompiled (the same source): a compiled call from Python costs ~4x more
+CAPACITY = capacity.py_func
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +65,7 @@ class ActuatorParams:
 
 @dataclass(frozen=True, slots=True)
 class KpkiParams:
-    """Extended kpki friction model (paper section 2.2, DOMAIN.md 2.2).
+    """Extended kpki friction model (paper section 2.2, docs/models.md).
 
     Units are those of the contact: N*s/m and m/s for a linear contact, N*m*s/rad and rad/s
     for a rotational one.
@@ -102,9 +106,9 @@ class FrictionCharacteristic:
     stribeck_speed: float = 1e-3
 
     def stick_limit(self, f_normal: float) -> float:
-        """Return the largest force the contact holds while stuck."""
-        return self.geometry * self.mu_static * f_normal
+        """Return the largest force the contact holds while stuck (eq. 6 with mu_static)."""
+        return float(CAPACITY(self.geometry, self.mu_static, f_normal))
 
     def slip_limit(self, speed: float, f_normal: float) -> float:
-        """Return the force the contact transmits while sliding at ``|v_rel| = speed``."""
-        return self.geometry * self.mu_slip(speed) * f_normal
+        """Return the force the contact transmits while sliding at ``|v_rel| = speed`` (eq. 6)."""
+        return float(CAPACITY(self.geometry, self.mu_slip(speed), f_normal))
