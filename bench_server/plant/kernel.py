@@ -248,6 +248,11 @@ class FastBench(BatchBench):
     def __init__(self, params: BenchParams) -> None:
         """Allocate one bench at rest."""
         super().__init__(params, 1)
+        flag = np.zeros((1, 1), dtype=np.bool_)
+        # one cycle's inputs, refilled by every step (no arrays built per cycle)
+        self._one = Schedule(np.zeros((1, 1, self.ne)), flag, flag.copy(), np.zeros((1, 1)),
+                             np.zeros((1, 1)))  # fmt: skip
+        self._no_record = np.zeros((1, 0, 7 + 3 * self.ne))
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         """Advance one cycle; return the outputs at its end."""
@@ -255,15 +260,14 @@ class FastBench(BatchBench):
             raise BenchValueError(
                 f"{len(inputs.valve_command_ma)} valve commands for {self.ne} elements"
             )
-        one = np.ones((1, 1))
-        self.run(
-            np.asarray(inputs.valve_command_ma, dtype=F64).reshape(1, 1, self.ne),
-            np.full((1, 1), inputs.pump_on),
-            np.full((1, 1), inputs.drives_enabled),
-            one * inputs.input_torque_set_nm,
-            one * inputs.output_speed_set_rad_s,
-            record=False,
-        )
+        u = self._one
+        u.cmd[0, 0] = inputs.valve_command_ma
+        u.pump[0, 0] = inputs.pump_on
+        u.enabled[0, 0] = inputs.drives_enabled
+        u.torque_set[0, 0] = inputs.input_torque_set_nm
+        u.speed_set[0, 0] = inputs.output_speed_set_rad_s
+        p = self.params
+        self._kernel(self.coeffs, self.state, u, p.substeps, p.h_s, self._no_record)
         return self.outputs(0)
 
 
