@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bench_server.plant.bench import BenchParams, Matrices, ReferenceBench
+from bench_server.plant.bench import BenchParams, Matrices
 from bench_server.plant.gains import coupled_poles
-from bench_server.plant.kernel import BatchBench, FastBench
+from bench_server.plant.kernel import BatchBench, FastBench, ReferenceBench
 from bench_server.plant.ports import PlantInputs
 
 ON_MA = 562.5  # 9 bar
@@ -96,7 +96,7 @@ def test_energy_balance_over_a_shift(bench_params: BenchParams) -> None:
     cmd[0, 2000:] = command(p, g4)
     ones = np.ones((1, n), dtype=bool)
     e0 = sim.outputs().kinetic_energy_j
-    w0_in, w0_out = sim.q[0, 0], sim.q[0, 1]
+    w0_in, w0_out = sim.state.q[0, 0], sim.state.q[0, 1]
     rec = sim.run(cmd, ones, ones, np.full((1, n), 60.0), np.full((1, n), 100.0))
     assert rec is not None
     r = rec[0]
@@ -175,3 +175,15 @@ def test_capacity_is_eq6_of_the_contact_force(bench_params: BenchParams) -> None
     for e in bench_params.elements:
         if e.name in shares:
             assert e.capacity_nm(12.0) > 2.0 * shares[e.name] * 100.0
+
+
+def test_compiled_and_uncompiled_runs_are_bit_identical(bench_params: BenchParams) -> None:
+    """The reference executes the kernel's own functions uncompiled: same bits, every array."""
+    ref, fast = ReferenceBench(bench_params), FastBench(bench_params)
+    ref.reset("3", 100.0)
+    fast.reset("3", 100.0)
+    for inp in shift_schedule(bench_params, 60, 20):
+        assert ref.step(inp) == fast.step(inp)
+    for name, a, b in zip(fast.state._fields, ref.state, fast.state, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    assert ref.state.q[0, 0] != 0.0
