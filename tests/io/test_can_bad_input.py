@@ -170,7 +170,7 @@ def test_a_failing_listener_stops_the_server(tmp_path) -> None:
     class Dying(FastBench):
         def step(self, inputs):
             out = super().step(inputs)
-            if self.t[0] > 0.2:
+            if out.t_s > 0.2:
                 ep = track["server_ep"]
                 ep._notifier.listeners[0].on_error(OSError(100, "Network is down"))
             return out
