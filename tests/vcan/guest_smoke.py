@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -49,6 +50,37 @@ def control(cmd: dict, timeout_ms: int = 5000, tries: int = 1) -> dict:
     raise AssertionError("unreachable")
 
 
+def _row(st: dict) -> dict:
+    """The part of a ``status`` reply that says what the bench was doing (for diagnosis)."""
+    tcu, plc, inp, can_st = st["tcu"], st["plc"], st["inputs"], st.get("can") or {}
+    return {
+        "sim_s": round(st["sim_time_s"], 3),
+        "cycles": st["executed_cycles"],
+        "skipped": st["skipped"],
+        "plc": f"{plc['mode']}/{plc['fault']}",
+        "timed_out": tcu["command_timed_out"],
+        "gear": tcu["gear"],
+        "p_cmd": {k: round(v, 2) for k, v in inp["pressure_command_bar"].items() if v},
+        "torque_in": round(inp["input_torque_nm"], 1),
+        "w_in": round(st["w_in_rad_s"], 2),
+        "w_out": round(st["w_out_rad_s"], 2),
+        "can_rx": can_st.get("rx"),
+        "rx_overflow": can_st.get("rx_overflow"),
+        "matrix": {k: v for k, v in (can_st.get("matrix") or {}).items() if v},
+    }
+
+
+def _monitor(rows: list[dict], stop: threading.Event, every_s: float = 3.0) -> None:
+    """Sample the server's status while the automation runs (what the TCU and PLC did)."""
+    t0 = time.monotonic()
+    while not stop.wait(every_s):
+        try:
+            row = _row(control({"cmd": "status"}, 20_000)["result"])
+        except Exception as err:  # a slow answer is no failure of the smoke test
+            row = {"error": f"{type(err).__name__}: {err}"}
+        rows.append({"wall_s": round(time.monotonic() - t0, 1), **row})
+
+
 def main() -> int:
     results: dict = {"channel": CHANNEL}
     env = {**os.environ}
@@ -74,12 +106,21 @@ def main() -> int:
         REPORTS.mkdir(exist_ok=True)
         for stale in (AUTOMATION_JSON, AUTOMATION_JUNIT):
             stale.unlink(missing_ok=True)
-        auto = subprocess.run(
-            [sys.executable, "-m", "automation", "run", "automation/plans/guest.toml",
-             "--can-channel", CHANNEL, "--json", str(AUTOMATION_JSON),
-             "--junit", str(AUTOMATION_JUNIT)],
-            capture_output=True, text=True, timeout=900,
-        )  # fmt: skip
+        rows: list[dict] = []
+        stop = threading.Event()
+        monitor = threading.Thread(target=_monitor, args=(rows, stop), daemon=True)
+        monitor.start()
+        try:
+            auto = subprocess.run(
+                [sys.executable, "-m", "automation", "run", "automation/plans/guest.toml",
+                 "--can-channel", CHANNEL, "--json", str(AUTOMATION_JSON),
+                 "--junit", str(AUTOMATION_JUNIT)],
+                capture_output=True, text=True, timeout=900,
+            )  # fmt: skip
+        finally:
+            stop.set()
+            monitor.join(30)
+        results["status_during_automation"] = rows
         results["automation_exit"] = auto.returncode
         results["automation"] = auto.stdout.strip().splitlines()[-6:]
         if auto.returncode != 0:

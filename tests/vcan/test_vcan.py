@@ -83,8 +83,17 @@ def _run_smoke() -> subprocess.CompletedProcess[str]:
     return proc
 
 
-def _automation_verdict() -> dict:
-    """The verdicts the automation wrote in the guest: its JSON report, cross-checked by JUnit."""
+def _diagnosis(res: dict) -> str:
+    """The server's status as sampled in the guest while the automation ran, one line each."""
+    rows = res.get("status_during_automation") or []
+    return "\nserver status during the automation:\n" + "\n".join(json.dumps(r) for r in rows)
+
+
+def _automation_verdict(diagnosis: str = "") -> dict:
+    """The verdicts the automation wrote in the guest: its JSON report, cross-checked by JUnit.
+
+    :param diagnosis: appended to a FAIL message (what the server said while the plan ran).
+    """
     assert AUTOMATION_JSON.exists(), "the automation wrote no JSON report"
     report = json.loads(AUTOMATION_JSON.read_text())
     failed = [
@@ -92,7 +101,7 @@ def _automation_verdict() -> dict:
         for p in report["procedures"]
         if not p["passed"]
     ]
-    assert not failed, "automation FAIL:\n" + "\n".join(failed)
+    assert not failed, "automation FAIL:\n" + "\n".join(failed) + diagnosis
     assert report["passed"] is True
     assert [p["name"] for p in report["procedures"]] == GUEST_PLAN
     assert all(p["steps"] for p in report["procedures"])
@@ -112,7 +121,7 @@ def test_smoke_on_real_vcan() -> None:
     assert res is not None, f"no smoke result (exit code {proc.returncode}):\n{_tail(proc)}"
     assert res.get("error") is None, json.dumps(res, indent=1)
     assert res["automation_exit"] == 0, json.dumps(res, indent=1)
-    _automation_verdict()
+    _automation_verdict(_diagnosis(res))
     assert res["automation_passed"] is True  # what the guest read from the same report
     assert res["vin"] == "WDD2050001A000001"  # UDS over can-isotp on socketcan
     assert res["io"].startswith("6f020103")  # 0x2F accepted
