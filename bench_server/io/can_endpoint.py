@@ -1,7 +1,12 @@
 """CAN endpoint: a python-can bus, a bounded receive queue, ISO-TP channels for the cycle.
 
-Reception runs on python-can's :class:`can.Notifier` bound to the event loop (``add_reader``
-on socketcan, a reader thread on other interfaces).  Every frame lands in a bounded deque:
+Reception: on a bus with a file descriptor (socketcan) a reader on the event loop takes
+*every* frame waiting in the socket each time it is readable -- python-can's
+:class:`can.Notifier` would take one per loop pass, which is one per cycle when the cycle
+runs late (a slow host, a TCG guest), so the socket overflowed, the kernel dropped the newer
+frames and one command message of a pair went stale (the TCU timed out); other interfaces
+keep the notifier's reader thread, which reads as fast as frames come.  Every frame lands in
+a bounded deque:
 when it is full the oldest frames are dropped and counted (``rx_overflow``), so a burst
 neither stalls the cycle nor grows memory.  A listener error or a dead interface is recorded
 in :attr:`CanEndpoint.failure` and the server stops on it (python-can#1912, #1865 show how
@@ -80,11 +85,39 @@ class CanEndpoint:
         #: called with every frame received and every frame sent (the recorder); thread-safe
         self.tap: Callable[[can.Message], None] | None = None
         self._notifier: can.Notifier | None = None
+        self._reader: tuple[Any, int] | None = None  # (event loop, fd) of the socket reader
         self._closed = False
 
     def start(self, loop: Any = None) -> None:
         """Start receiving (on the given event loop, if any)."""
-        self._notifier = can.Notifier(self.bus, [_Listener(self)], timeout=0.1, loop=loop)
+        listener = _Listener(self)
+        try:
+            fd = self.bus.fileno()
+        except NotImplementedError:
+            fd = -1
+        if loop is not None and fd >= 0:
+            loop.add_reader(fd, self._read_waiting, listener)
+            self._reader = (loop, fd)
+        else:
+            self._notifier = can.Notifier(self.bus, [listener], timeout=0.1, loop=loop)
+
+    def _read_waiting(self, listener: _Listener) -> None:
+        """Event loop side: take the frames waiting in the socket (at most a queue's worth)."""
+        try:
+            for _ in range(self.queue.maxlen or 1):
+                msg = self.bus.recv(0)
+                if msg is None:
+                    return
+                listener.on_message_received(msg)
+        except Exception as exc:  # a dead interface: recorded, the server stops on it
+            self._stop_reader()
+            listener.on_error(exc)
+
+    def _stop_reader(self) -> None:
+        if self._reader is not None:
+            loop, fd = self._reader
+            self._reader = None
+            loop.remove_reader(fd)
 
     def drain(self) -> list[can.Message]:
         """Take every received frame (cycle side)."""
@@ -113,6 +146,7 @@ class CanEndpoint:
         if self._closed:
             return
         self._closed = True
+        self._stop_reader()
         if self._notifier is not None:
             self._notifier.stop(timeout=1.0)
         self.bus.shutdown()
