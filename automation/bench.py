@@ -129,6 +129,9 @@ class Plc:
 class Tcu:
     """The TCU over CAN: command frames out, status frames in, UDS on request."""
 
+    #: the status signal that says the TCU's command timed out (its safe state: zero pressure)
+    TIMEOUT_SIGNAL = "TCU_Pressures_B.CmdTimeout"
+
     def __init__(self, plan: Plan) -> None:
         """Open the bus, load the DBC, start the cyclic command frames."""
         c = plan.can
@@ -146,6 +149,8 @@ class Tcu:
             raise BenchError(f"cannot open CAN {c.interface}:{c.channel}: {err}") from err
         self.values: dict[str, float] = {}
         self.stamp: dict[str, float] = {}
+        #: status frames that reported a command timeout (a window compares two readings)
+        self.timeouts_reported = 0
         self._rx = {self.db.get_message_by_name(m).frame_id: m for m in c.status_messages}
         self.notifier = can.Notifier(self.bus, [self._on_frame])
         self.pressures = dict.fromkeys(plan.elements, 0.0)
@@ -171,6 +176,8 @@ class Tcu:
         for k, v in sig.items():
             self.values[f"{name}.{k}"] = float(v)  # type: ignore[arg-type]
             self.stamp[f"{name}.{k}"] = now
+        if f"{name}.CmdTimeout" == self.TIMEOUT_SIGNAL and sig.get("CmdTimeout"):
+            self.timeouts_reported += 1
 
     def command(self, pressures: dict[str, float]) -> None:
         """Set the pressure commands (bar) the cyclic frames carry from now on."""

@@ -78,7 +78,17 @@ def init(b: Bench) -> list[Step]:
     ]  # fmt: skip
 
 
+TIMED_OUT = "the TCU reported a command timeout (its safe state: zero pressure) meanwhile"
+
+
 def _ratio(b: Bench, seconds: float) -> tuple[float, dict[str, float]]:
+    r, p, _ = _window(b, seconds)
+    return r, p
+
+
+def _window(b: Bench, seconds: float) -> tuple[float, dict[str, float], bool]:
+    """Mean ratio and pressures over ``seconds``; whether the TCU reported a timeout then."""
+    timeouts = b.tcu.timeouts_reported
     rs, ps = [], []
     for a in b.sample(seconds):
         if abs(a.w_out_rad_s) > 1.0:
@@ -87,22 +97,26 @@ def _ratio(b: Bench, seconds: float) -> tuple[float, dict[str, float]]:
     if not rs:
         raise BenchError("output not turning: no ratio")
     mean_p = {e: statistics.fmean(p[e] for p in ps) for e in ps[0]}
-    return statistics.fmean(rs), mean_p
+    return statistics.fmean(rs), mean_p, b.tcu.timeouts_reported != timeouts
 
 
 def _steady(
     b: Bench, settle_s: float, sample_s: float, tolerance: float, timeout_s: float
-) -> tuple[float, dict[str, float]]:
-    """Wait ``settle_s``, then sample until two windows agree within ``tolerance / 4``."""
+) -> tuple[float, dict[str, float], bool]:
+    """Wait ``settle_s``, then sample until two windows agree within ``tolerance / 4``.
+
+    A window in which the TCU reported a command timeout is no steady state (its elements
+    were commanded to zero); the result says whether the last window had one.
+    """
     b.wait(settle_s)
-    r, p = _ratio(b, sample_s)
+    r, p, bad = _window(b, sample_s)
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        r2, p2 = _ratio(b, sample_s)
-        if abs(r2 - r) <= abs(r) * tolerance / 4:
-            return r2, p2
-        r, p = r2, p2
-    return r, p
+        r2, p2, bad2 = _window(b, sample_s)
+        if not (bad or bad2) and abs(r2 - r) <= abs(r) * tolerance / 4:
+            return r2, p2, False
+        r, p, bad = r2, p2, bad2
+    return r, p, bad
 
 
 def ratio_and_pressures(b: Bench) -> tuple[list[Step], list[Step]]:
@@ -111,14 +125,15 @@ def ratio_and_pressures(b: Bench) -> tuple[list[Step], list[Step]]:
     ratios, pressures = [], []
     for g in c.gears:
         b.tcu.gear(g, c.hold_bar)
-        r, p = _steady(b, c.settle_s, c.sample_s, c.tolerance, c.steady_timeout_s)
+        r, p, timed_out = _steady(b, c.settle_s, c.sample_s, c.tolerance, c.steady_timeout_s)
+        msg = TIMED_OUT if timed_out else ""
         design = b.plan.ratios[g]
         lo, hi = sorted((design * (1 - c.tolerance), design * (1 + c.tolerance)))
-        ratios.append(Step(f"gear {g} ratio", r, lo, hi))
+        ratios.append(Step(f"gear {g} ratio", r, lo, hi, message=msg))
         for e in b.plan.gears[g]:
             pressures.append(
                 Step(f"gear {g} {e} pressure", p[e], c.hold_bar - c.pressure_tolerance_bar,
-                     c.hold_bar + c.pressure_tolerance_bar, "bar")
+                     c.hold_bar + c.pressure_tolerance_bar, "bar", msg)
             )  # fmt: skip
     b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
     b.wait(c.settle_s)
