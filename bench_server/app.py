@@ -61,6 +61,8 @@ class Run:
         self.runner: CycleRunner | None = None
         self.t_start_ns = 0
         self._stop_early = False
+        self._k = 0
+        self._epoch_offset_ns = time.time_ns() - time.monotonic_ns()
 
     def stop(self) -> None:
         """Stop after the current cycle (before the first: do not start)."""
@@ -71,9 +73,17 @@ class Run:
 
     def cycle(self, k: int) -> None:
         """Endpoints drain in, the station steps, endpoints emit."""
+        self._k = k
         self.sup.drain(self.station)
         self.station.cycle(k)
         self.sup.emit(self.station, k)
+
+    def due(self) -> float | None:
+        """Return the next deadline as wall-clock seconds (what arrived by then is this cycle's)."""
+        r = self.runner
+        if r is None:
+            return None
+        return (r.schedule.deadline(self._k + 1) + self._epoch_offset_ns) / 1e9
 
     def timing(self) -> Any:
         """Return the timing record of the cycle that just ran."""
@@ -152,7 +162,7 @@ async def _serve(
         async with Supervisor(grace_s=2.0) as sup:
             run = Run(station, sup)
             ctx = endpoint.EndpointContext(
-                cfg, station, config_path, run.stop, run.status, run.timing
+                cfg, station, config_path, run.stop, run.status, run.timing, run.due
             )
             for kind in endpoint.enabled(cfg):
                 ep = endpoint.make(kind, ctx)

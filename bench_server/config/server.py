@@ -57,7 +57,10 @@ class RuntimeConfig(_Model):
         5e-4, ge=0.0, description="offset of the deadline grid in the period (off kernel ticks)"
     )
     max_catch_up: int = Field(
-        3, ge=0, le=1000, description="late cycles run back to back before skipping"
+        100,
+        ge=0,
+        le=1000,
+        description="late cycles run back to back before skipping (100: a 100 ms stall)",
     )
     duration_s: float = Field(0.0, ge=0.0, description="stop after this long; 0 = until stopped")
     timing_log: str | None = Field(

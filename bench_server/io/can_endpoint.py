@@ -217,6 +217,31 @@ class IsoTpChannel:
         self.layer.process(do_rx=False)
 
 
+#: a receive timestamp this far ahead of the cycle is not a time to wait for (another clock)
+_FUTURE_S = 1.0
+
+
+def split_due(
+    frames: list[can.Message], due_s: float | None
+) -> tuple[list[can.Message], list[can.Message]]:
+    """Split received frames into those of this cycle and those of a later one.
+
+    A cycle that runs late to catch up (after the process was stalled) takes only the frames
+    that had arrived by the next cycle's deadline, so that each frame reaches the cycle of the
+    simulated time it arrived at and a stall does not look like a silent sender (a TCU command
+    timeout) followed by a burst.  On time (``due_s`` ahead of every arrival) all are taken.
+    Frames without a receive time, or stamped more than a second ahead, are taken at once.
+    """
+    if due_s is None:
+        return frames, []
+    now: list[can.Message] = []
+    later: list[can.Message] = []
+    for m in frames:
+        ts = m.timestamp
+        (later if due_s < ts <= due_s + _FUTURE_S else now).append(m)
+    return now, later
+
+
 class CanKind(Endpoint):
     """The ``can`` endpoint kind: the bus, the station's cyclic frames and UDS over ISO-TP.
 
@@ -235,6 +260,8 @@ class CanKind(Endpoint):
         self._station = ctx.station
         self.bus: CanEndpoint | None = None
         self.isotp: IsoTpChannel | None = None
+        self._due = ctx.due
+        self._held: list[can.Message] = []
 
     async def open(self) -> None:
         """Open the bus and start receiving on the running loop."""
@@ -269,7 +296,8 @@ class CanKind(Endpoint):
             bus.send(fid, payload)
         if bus.failure is not None:
             raise EndpointError(bus.failure)
-        for msg in bus.drain():
+        frames, self._held = split_due(self._held + bus.drain(), self._due())
+        for msg in frames:
             if not msg.is_extended_id and msg.arbitration_id == iso.rxid:
                 iso.feed(msg)
             else:

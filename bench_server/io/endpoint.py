@@ -93,6 +93,9 @@ class EndpointContext:
     :attr stop: stops the server (after the current cycle).
     :attr full_status: the whole ``status`` reply (runtime, station and endpoints).
     :attr timing: the timing record of the cycle that just ran (None before the first).
+    :attr due: the wall-clock time (``time.time()`` seconds) by which what the cycle in
+        progress takes in had arrived: the next cycle's deadline (None without a clock).  A
+        cycle that runs late to catch up takes in only what had arrived in its own period.
     :attr opened: the endpoints opened so far, by name (a later kind may use an earlier one).
     """
 
@@ -102,6 +105,7 @@ class EndpointContext:
     stop: Callable[[], None]
     full_status: Callable[[], dict[str, Any]]
     timing: Callable[[], Any] = lambda: None
+    due: Callable[[], float | None] = lambda: None
     opened: dict[str, Endpoint] = field(default_factory=dict)
 
 
