@@ -6,8 +6,14 @@ the same period and policy.  Both report wake-up latency = actual wake - absolut
 Absolute numbers move between runs and machines (docs/timing.md); the ratio within one run is
 the figure of merit: goal ``ratio_p99 <= 1.5`` and ``ratio_p999 <= 2``.
 
-Note: cyclictest holds ``/dev/cpu_dma_latency`` at 0 while it runs, for the whole machine,
-so the server runs under the same C-state setting.
+Like with like: after a stall cyclictest skips the periods it missed, while the server runs
+them back to back to catch up (``runtime.max_catch_up``).  The ratios therefore compare the
+server's *timer wake-ups* (``server.timer_wakes``: every cycle but those run back to back
+after an overrun) with cyclictest's; ``server`` itself covers every cycle, and
+``server.caught_up`` counts the others.
+
+cyclictest holds ``/dev/cpu_dma_latency`` at 0 while it runs, for the whole machine, and so
+does the server by default.
 """
 
 from __future__ import annotations
@@ -150,6 +156,11 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
         ct_proc = procs[0] if procs else None
         header, recs = read_log(log)
     lat = percentiles_us(recs["latency_ns"])
+    # a cycle that ran back to back after an overrun (catch-up) was not woken by the timer;
+    # cyclictest skips missed periods instead, so the ratios compare the timer's wake-ups only
+    caught_up = np.zeros(recs.size, dtype=bool)
+    caught_up[1:] = recs["overrun"][:-1] & (recs["skipped"][:-1] == 0)
+    woken = percentiles_us(recs["latency_ns"][~caught_up])
     server = {
         "p50_us": lat["p50_us"],
         "p99_us": lat["p99_us"],
@@ -158,6 +169,8 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
         "overruns": int(np.count_nonzero(recs["overrun"])),
         "late_over_period": int(np.count_nonzero(recs["latency_ns"] > header.period_ns)),
         "skipped": int(recs["skipped"].sum()),
+        "caught_up": int(np.count_nonzero(caught_up)),
+        "timer_wakes": {k: woken[k] for k in ("p50_us", "p99_us", "p999_us", "max_us")},
         "cycles": int(recs.size),
         "exec_p99_us": percentiles_us(recs["exec_ns"])["p99_us"],
         "telemetry_sent": result.summary["telemetry_sent"],
@@ -183,10 +196,10 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
         else:
             ct = parse_cyclictest(text, period_us)
             out["cyclictest"] = ct
-            if ct["p99_us"] and server["p99_us"] is not None:
-                out["ratio_p99"] = server["p99_us"] / max(ct["p99_us"], 1.0)
-            if ct["p999_us"] and server["p999_us"] is not None:
-                out["ratio_p999"] = server["p999_us"] / max(ct["p999_us"], 1.0)
+            if ct["p99_us"] and woken["p99_us"] is not None:
+                out["ratio_p99"] = woken["p99_us"] / max(ct["p99_us"], 1.0)
+            if ct["p999_us"] and woken["p999_us"] is not None:
+                out["ratio_p999"] = woken["p999_us"] / max(ct["p999_us"], 1.0)
     out["options"] = options
     out["notes"] = notes
     out["exit_code"] = result.exit_code

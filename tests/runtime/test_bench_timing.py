@@ -63,5 +63,12 @@ def test_short_run_against_cyclictest() -> None:
     assert res["cyclictest"]["cycles"] == 2000
     assert res["ratio_p99"] > 0.0
     assert res["ratio_p999"] > 0.0
+    # like with like: the server's timer wake-ups (cyclictest skips missed periods, the
+    # server catches them up; each caught-up cycle follows an overrun)
+    srv, ct = res["server"], res["cyclictest"]
+    assert 0 <= srv["caught_up"] <= srv["overruns"]
+    assert srv["timer_wakes"]["p99_us"] <= srv["max_us"]
+    assert res["ratio_p99"] == srv["timer_wakes"]["p99_us"] / max(ct["p99_us"], 1.0)
+    assert res["ratio_p999"] == srv["timer_wakes"]["p999_us"] / max(ct["p999_us"], 1.0)
     assert res["options"]["timer"]["effective"] is True
     assert res["server"]["telemetry_sent"] > 0
