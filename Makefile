@@ -52,13 +52,14 @@ pytest: $(VENV)/.dev sysdeps
 test: lint typecheck pytest
 
 # Mutation check of plant/, plc/, ecu/, core/ against their unit tests (docs/testing.md).
-# Every mutant, except the kernel's two hot loops (_cycle, run_cycles): those mutants numbered
-# ...0 and ...5, one in five. MUTANTS='bench_server.*' runs all; MUTANTS='bench_server.plc*'
-# one package. The report goes to mutants/report.json.
-K := bench_server.plant.kernel
+# Every mutant, except the kernel's two hot loops (cycle, run_cycles in plant/models/bench.py):
+# those mutants numbered ...0 and ...5, one in five. MUTANTS='bench_server.*' runs all;
+# MUTANTS='bench_server.plc*' one package. The report goes to mutants/report.json.
+K := bench_server.plant.models.bench
 MUTANTS ?= 'bench_server.plc*' 'bench_server.ecu*' 'bench_server.core*' \
-	'bench_server.plant.[!k]*' '$(K).xǁ*' '$(K).x__[!c]*' \
-	'$(K).x__cycle__mutmut_*[05]' '$(K).x_run_cycles__mutmut_*[05]'
+	'bench_server.plant.[!m]*' 'bench_server.plant.models.[!b]*' \
+	'$(K).x_record*' '$(K).x_pack*' '$(K).x_new_state*' \
+	'$(K).x_cycle__mutmut_*[05]' '$(K).x_run_cycles__mutmut_*[05]'
 mutation: $(VENV)/.mutation
 	rm -rf mutants
 	$(BIN)/python tools/mutation.py run --max-children 2 $(MUTANTS) > mutants.log 2>&1 || (tail -n 40 mutants.log; exit 1)

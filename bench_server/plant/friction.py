@@ -58,6 +58,7 @@ from bench_server.plant.models.friction_columns import (
     FV_Z,
 )
 from bench_server.plant.models.lookup import tables
+from bench_server.plant.models.pure import python
 from bench_server.plant.models.shift_element import E_COLUMNS, E_GEOM, E_KS, E_MUS, capacity
 
 if TYPE_CHECKING:
@@ -82,7 +83,7 @@ def clutch_capacity_nm(
         raise BenchValueError(f"n_surfaces must be positive, got {n_surfaces}")
     if not 0.0 <= r_inner_m <= r_outer_m:
         raise BenchValueError(f"need 0 <= r_inner <= r_outer, got {r_inner_m}, {r_outer_m}")
-    return float(capacity.py_func(n_surfaces * (r_inner_m + r_outer_m) / 2.0, mu, f_normal_n))
+    return float(python(capacity)(n_surfaces * (r_inner_m + r_outer_m) / 2.0, mu, f_normal_n))
 
 
 class KpkiFriction:

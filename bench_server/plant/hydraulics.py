@@ -71,6 +71,7 @@ from bench_server.plant.models.actuator import (
     moore_output,
 )
 from bench_server.plant.models.entry import entry
+from bench_server.plant.models.pure import python
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -206,7 +207,7 @@ class ClutchActuator:
         """Return the pressure level the active state asks for (before the PT2 pair)."""
         av, c = self._av[0], self._coef[0]
         levels = (c[A_PB], c[A_A0], c[A_DPA], c[A_D0], c[A_DPD])
-        return float(moore_output.py_func(int(av[AV_STATE]), av[AV_S], av[AV_PSET], levels))
+        return float(python(moore_output)(int(av[AV_STATE]), av[AV_S], av[AV_PSET], levels))
 
     def step(self, valve_command_ma: float, dt_s: float, supply: bool = True) -> float:
         """Advance one fixed step with the given valve command; return the pressure in bar.

@@ -10,10 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from bench_server.plant.lookup import LookupTable
+from bench_server.plant.models.pure import python
 from bench_server.plant.models.shift_element import capacity
 
 #: eq. 6 uncompiled (the same source): a compiled call from Python costs ~4x more
-CAPACITY = capacity.py_func
+CAPACITY = python(capacity)
 
 
 @dataclass(frozen=True, slots=True)

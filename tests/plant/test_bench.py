@@ -187,3 +187,38 @@ def test_compiled_and_uncompiled_runs_are_bit_identical(bench_params: BenchParam
     for name, a, b in zip(fast.state._fields, ref.state, fast.state, strict=True):
         np.testing.assert_array_equal(a, b, err_msg=name)
     assert ref.state.q[0, 0] != 0.0
+
+
+_JIT_OFF_RUN = """
+import json, sys
+from bench_server.config import load_config
+from bench_server.config.plant import load_bench_params
+from bench_server.plant.kernel import FastBench
+from bench_server.plant.ports import PlantInputs
+p = load_bench_params(load_config())
+f = FastBench(p)
+f.reset("3", 100.0, 12.0)
+cmd = (500.0, 0.0, 400.0, 300.0, 0.0, 200.0)
+for _ in range(30):
+    out = f.step(PlantInputs(cmd, True, True, 50.0, 100.0))
+print(json.dumps([out.w_in_rad_s, out.w_out_rad_s, *out.pressures_bar, *out.element_torque_nm]))
+"""
+
+
+def test_the_plant_runs_with_numbas_jit_off_and_gives_the_same_figures() -> None:
+    """The vcan guest and ``make mutation`` run with NUMBA_DISABLE_JIT=1: the same source."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    off = subprocess.run(
+        [sys.executable, "-c", _JIT_OFF_RUN], capture_output=True, text=True, check=False,
+        env={**os.environ, "NUMBA_DISABLE_JIT": "1"}, timeout=300,
+    )  # fmt: skip
+    assert off.returncode == 0, off.stderr
+    on = subprocess.run(
+        [sys.executable, "-c", _JIT_OFF_RUN], capture_output=True, text=True, check=True,
+        env={k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}, timeout=300,
+    )  # fmt: skip
+    assert json.loads(off.stdout) == json.loads(on.stdout)  # bit for bit

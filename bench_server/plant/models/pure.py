@@ -17,10 +17,19 @@ from numba.core.registry import CPUDispatcher
 _CACHE: dict[int, types.FunctionType] = {}
 
 
+def python(fn: Any) -> Any:
+    """Return the plain Python function behind ``fn`` (``fn`` itself when the JIT is off)."""
+    return getattr(fn, "py_func", fn)
+
+
 def uncompiled(fn: Any) -> Any:
-    """Return the uncompiled twin of the numba dispatcher ``fn`` (callees uncompiled too)."""
+    """Return the uncompiled twin of the numba dispatcher ``fn`` (callees uncompiled too).
+
+    With numba's JIT switched off (``NUMBA_DISABLE_JIT=1``) every ``@njit`` function is its
+    plain Python self already, and is returned as it is.
+    """
     if not isinstance(fn, CPUDispatcher):
-        raise TypeError(f"{fn!r} is not a numba-compiled function")
+        return fn
     key = id(fn)
     if key not in _CACHE:
         py = fn.py_func
