@@ -62,7 +62,6 @@ class Run:
         self.t_start_ns = 0
         self._stop_early = False
         self._k = 0
-        self._epoch_offset_ns = time.time_ns() - time.monotonic_ns()
 
     def stop(self) -> None:
         """Stop after the current cycle (before the first: do not start)."""
@@ -83,7 +82,9 @@ class Run:
         r = self.runner
         if r is None:
             return None
-        return (r.schedule.deadline(self._k + 1) + self._epoch_offset_ns) / 1e9
+        # the wall clock may be stepped (NTP, a resumed VM): convert at the time of asking
+        left_ns = r.schedule.deadline(self._k + 1) - r.clock.now_ns()
+        return time.time() + left_ns / 1e9
 
     def timing(self) -> Any:
         """Return the timing record of the cycle that just ran."""

@@ -13,15 +13,14 @@ if TYPE_CHECKING:
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from bench_server.config.plant import load_bench_params
-    from bench_server.config.station import build_image, build_matrix, check_defects
+    from bench_server.config.station import build_matrix, station_parts
 
     cfg = load_config(args.file)
     # what run would read besides the file: transmission, DBC and mapping, PLC tag map
     params = load_bench_params(cfg, args.file)
     if cfg.can.enabled:
         build_matrix(cfg, params, args.file)
-    build_image(cfg, args.file, params)
-    check_defects(cfg, params)
+    station_parts(cfg, params, None, args.file, image=True)  # tag map, defects, names
     if args.print:
         print(json.dumps(cfg.model_dump(mode="json"), indent=2))
     else:

@@ -202,6 +202,23 @@ def build_matrix(cfg: BenchConfig, params: BenchParams, config_path: str | None)
         raise ConfigError(str(path), "can.matrix", str(err)) from err
 
 
+def _check_names(cfg: BenchConfig, params: BenchParams) -> None:
+    """Refuse a ``[start]`` gear or a speed-sensor shaft the transmission does not have."""
+    tr = params.train
+    gear = cfg.start.gear
+    if gear is not None and gear not in tr.gears:
+        raise ConfigError(
+            "configuration", "start.gear", f"unknown gear {gear!r}; gears: {', '.join(tr.gears)}"
+        )
+    shaft = cfg.tcu.intermediate_shaft
+    if shaft not in tr.shaft_names:
+        raise ConfigError(
+            "configuration",
+            "tcu.intermediate_shaft",
+            f"unknown shaft {shaft!r}; shafts: {', '.join(tr.shaft_names)}",
+        )
+
+
 def station_parts(
     cfg: BenchConfig,
     params: BenchParams,
@@ -215,6 +232,7 @@ def station_parts(
     :param image: build the process image (the fieldbus endpoints serve it).
     :raises ConfigError: naming the file, the field and the reason.
     """
+    _check_names(cfg, params)
     img, tags = build_image(cfg, config_path, params)
     return StationParts(
         params=params,

@@ -127,6 +127,8 @@ class Station:
         elif isinstance(req, Resume):
             self.paused = False
         elif isinstance(req, Reset):
+            speed = self.catalog.get("output_speed_set_rad_s", ("plc",))
+            speed.check(req.output_speed_rad_s, "output_speed_rad_s")
             pressures = self.gear_pressures(req.gear)
             self.plant.reset(req.gear, req.output_speed_rad_s, self.start.hold_pressure_bar)
             self._set_command(pressures)

@@ -150,3 +150,32 @@ def test_override_errors_name_the_option() -> None:
         load_config(None, {"friction_benchmark.mass_kg": (-1.0, "--mass")})
     assert info.value.source == "option --mass"
     assert info.value.field == "friction_benchmark.mass_kg"
+
+
+@pytest.mark.parametrize(
+    ("text", "field", "reason"),
+    [
+        (
+            '[start]\ngear = "11"\n',
+            "start.gear",
+            "unknown gear '11'; gears: 1, 2, 3, 4, 5, 6, 7, 8, 9, R",
+        ),
+        ('[tcu]\nintermediate_shaft = "W99"\n', "tcu.intermediate_shaft", "unknown shaft 'W99'"),
+    ],
+)
+def test_names_the_transmission_lacks_are_config_errors_in_check_config_and_run(
+    tmp_path: Path, text: str, field: str, reason: str
+) -> None:
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    for cmd in (["check-config", str(bad)], ["run", "--config", str(bad), "--duration", "0.1"]):
+        p = subprocess.run(
+            [sys.executable, "-m", "bench_server", *cmd],
+            capture_output=True, text=True, timeout=120, cwd=tmp_path, check=False,
+        )  # fmt: skip
+        assert p.returncode == 2, p.stderr
+        assert "Traceback" not in p.stderr
+        assert f"configuration: {field}: {reason}" in p.stderr
