@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bench_server.config.station import build_matrix, station_parts
+from bench_server.core.errors import ConfigError
 from bench_server.io import endpoint
 from bench_server.io.supervisor import Supervisor
 from bench_server.plant.kernel import FastBench
@@ -141,6 +142,7 @@ async def _serve(
     hooks: tuple[Callable[[dict[str, Any]], None], Callable[[dict[str, str]], None]],
 ) -> RunResult:
     report, ready = hooks
+    _check_writable(timing_log)
     matrix = build_matrix(cfg, params, config_path) if cfg.can.enabled else None
     station = Station(station_parts(cfg, params, plant, config_path, matrix, image=True))
     rt = cfg.runtime.realtime
@@ -159,9 +161,12 @@ async def _serve(
     loop = asyncio.get_running_loop()
     error: str | None = None
     log: TimingLog | None = None
+    sup = Supervisor(grace_s=2.0)
+    run = Run(station, sup)
+    for sig in (signal.SIGINT, signal.SIGTERM):  # until every endpoint is closed again
+        loop.add_signal_handler(sig, run.stop)
     try:
-        async with Supervisor(grace_s=2.0) as sup:
-            run = Run(station, sup)
+        async with sup:
             ctx = endpoint.EndpointContext(
                 cfg, station, config_path, run.stop, run.status, run.timing, run.due
             )
@@ -192,17 +197,14 @@ async def _serve(
             )  # fmt: skip
             if run._stop_early:
                 run.runner.stop()
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.add_signal_handler(sig, run.stop)
             run.t_start_ns = clock.now_ns()
             try:
                 await drive(run.runner, timer, clock)
             except Exception as err:  # the plant or the cycle failed: stop, flush, report
                 error = f"cycle {schedule.index}: {type(err).__name__}: {err}"
-            finally:
-                for sig in (signal.SIGINT, signal.SIGTERM):
-                    loop.remove_signal_handler(sig)
     finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
         if timer is not None:
             timer.close()
         if log is not None:
@@ -210,6 +212,19 @@ async def _serve(
         applied.close()
     assert log is not None
     return _result(sup, log, timing_log, options, error)
+
+
+def _check_writable(path: str | None) -> None:
+    """Refuse a timing log that cannot be written before any endpoint opens a port."""
+    if path is None:
+        return
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        raise ConfigError(
+            "configuration", "runtime.timing_log", f"cannot write {path}: {err.strerror}"
+        ) from err
 
 
 def _result(

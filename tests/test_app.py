@@ -355,3 +355,16 @@ def test_defects_from_the_configuration_and_their_errors(
     assert "uut.defects.0" in p.stderr
     assert "weak_clutch needs a shift element" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_an_unwritable_timing_log_is_refused_before_any_endpoint_opens(tmp_path: Path) -> None:
+    p = subprocess.run(
+        [sys.executable, "-m", "bench_server", "run", "--duration", "0.1",
+         "--timing-log", str(tmp_path / "missing" / "t.bstl")],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path, check=False,
+    )  # fmt: skip
+    assert p.returncode == 2
+    assert p.stderr == (
+        f"bench-server: configuration: runtime.timing_log: cannot write "
+        f"{tmp_path / 'missing' / 't.bstl'}: No such file or directory\n"
+    )  # one line: no report, no ready line, no traceback
