@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
     from bench_server.config.schema import BenchConfig
     from bench_server.plant.bench import BenchParams
 
@@ -158,8 +160,7 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
     lat = percentiles_us(recs["latency_ns"])
     # a cycle that ran back to back after an overrun (catch-up) was not woken by the timer;
     # cyclictest skips missed periods instead, so the ratios compare the timer's wake-ups only
-    caught_up = np.zeros(recs.size, dtype=bool)
-    caught_up[1:] = recs["overrun"][:-1] & (recs["skipped"][:-1] == 0)
+    caught_up = caught_up_mask(recs["overrun"], recs["skipped"])
     woken = percentiles_us(recs["latency_ns"][~caught_up])
     server = {
         "p50_us": lat["p50_us"],
@@ -200,6 +201,8 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
                 out["ratio_p99"] = woken["p99_us"] / max(ct["p99_us"], 1.0)
             if ct["p999_us"] and woken["p999_us"] is not None:
                 out["ratio_p999"] = woken["p999_us"] / max(ct["p999_us"], 1.0)
+            if ct["p99_us"] and server["p99_us"] is not None:  # every cycle, caught up too
+                out["ratio_p99_all_cycles"] = server["p99_us"] / max(ct["p99_us"], 1.0)
     out["options"] = options
     out["notes"] = notes
     out["exit_code"] = result.exit_code
@@ -208,6 +211,17 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
         "python": sys.version.split()[0],
         "time": time.strftime("%Y-%m-%d %H:%M"),
     }
+    return out
+
+
+def caught_up_mask(overrun: NDArray[np.bool_], skipped: NDArray[Any]) -> NDArray[np.bool_]:
+    """Mark the cycles that ran back to back to catch up, not woken by the timer.
+
+    Cycle ``i`` caught up when cycle ``i - 1`` overran into later deadlines and no cycle was
+    skipped after it (when cycles are skipped, the next one waits for its own deadline).
+    """
+    out = np.zeros(overrun.size, dtype=bool)
+    out[1:] = overrun[:-1] & (skipped[:-1] == 0)
     return out
 
 

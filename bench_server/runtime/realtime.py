@@ -155,7 +155,7 @@ def apply(opts: RealtimeOptions) -> AppliedRealtime:
             why = f"needs write access to /dev/cpu_dma_latency (root); {_DMA_OFF}"
             r["cpu_dma_latency"] = OptionReport(True, False, f"failed: {err.strerror}; {why}")
         except OSError as err:
-            r["cpu_dma_latency"] = OptionReport(True, False, f"failed: {err.strerror}")
+            r["cpu_dma_latency"] = OptionReport(True, False, f"failed: {err.strerror}; {_DMA_OFF}")
     else:
         r["cpu_dma_latency"] = OptionReport(False, False, "off (--dma-latency holds it at 0)")
     if opts.spin_margin_ns:

@@ -182,11 +182,20 @@ def test_compiled_and_uncompiled_runs_are_bit_identical(bench_params: BenchParam
     ref, fast = ReferenceBench(bench_params), FastBench(bench_params)
     ref.reset("3", 100.0)
     fast.reset("3", 100.0)
-    for inp in shift_schedule(bench_params, 60, 20):
-        assert ref.step(inp) == fast.step(inp)
+    names = bench_params.train.element_names
+    k27, k81 = names.index("K27"), names.index("K81")
+    seen: set[tuple[str, str]] = set()
+    for inp in shift_schedule(bench_params, 700, 20):  # the whole 3 -> 4 shift, 0.7 s
+        out = ref.step(inp)
+        assert out == fast.step(inp)
+        seen.add((out.actuator_states[k27], out.actuator_states[k81]))
     for name, a, b in zip(fast.state._fields, ref.state, fast.state, strict=True):
         np.testing.assert_array_equal(a, b, err_msg=name)
-    assert ref.state.q[0, 0] != 0.0
+    # every phase was run: K27 filled its gap and applied (S2 -> S3), K81 released (S4 -> S1)
+    assert {s for s, _ in seen} >= {"S1", "S2", "S3"}
+    assert {s for _, s in seen} >= {"S3", "S4", "S1"}
+    assert out.actuator_states[k27] == "S3"
+    assert out.actuator_states[k81] == "S1"
 
 
 _JIT_OFF_RUN = """

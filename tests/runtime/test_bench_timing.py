@@ -41,6 +41,19 @@ def test_overflows_count_as_late() -> None:
     assert st["overruns"] == 4
 
 
+def test_caught_up_cycles_are_those_after_an_overrun_that_skipped_nothing() -> None:
+    import numpy as np
+
+    from bench_server.benchmarks.timing import caught_up_mask
+
+    overrun = np.array([False, True, True, False, True, False, False])
+    skipped = np.array([0, 0, 0, 0, 5, 0, 0])
+    # 1 overran: 2 caught up; 2 overran: 3 caught up; 4 overran but skipped 5: 5 waited
+    assert caught_up_mask(overrun, skipped).tolist() == [
+        False, False, True, True, False, False, False,
+    ]  # fmt: skip
+
+
 def test_empty_histogram() -> None:
     assert histogram_stats({}, None, 1000.0)["p99_us"] is None
 
@@ -69,6 +82,7 @@ def test_short_run_against_cyclictest() -> None:
     assert 0 <= srv["caught_up"] <= srv["overruns"]
     assert srv["timer_wakes"]["p99_us"] <= srv["max_us"]
     assert res["ratio_p99"] == srv["timer_wakes"]["p99_us"] / max(ct["p99_us"], 1.0)
+    assert res["ratio_p99_all_cycles"] == srv["p99_us"] / max(ct["p99_us"], 1.0)
     assert res["ratio_p999"] == srv["timer_wakes"]["p999_us"] / max(ct["p999_us"], 1.0)
     assert res["options"]["timer"]["effective"] is True
     assert res["server"]["telemetry_sent"] > 0

@@ -40,6 +40,8 @@ DMA_DEFAULT = (
     if os.access("/dev/cpu_dma_latency", os.W_OK)
     else "no  failed: Permission denied; needs write access to /dev/cpu_dma_latency (root); "
     + DMA_OFF
+    if os.path.exists("/dev/cpu_dma_latency")
+    else f"no  failed: No such file or directory; {DMA_OFF}"
 )
 REPORTED = ("sched_fifo", "cpu_affinity", "mlock", "timer_slack", "cpu_dma_latency")
 as_root = pytest.mark.skipif(os.geteuid() != 0, reason="not root: the options need privileges")
