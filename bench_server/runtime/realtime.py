@@ -1,9 +1,10 @@
 """Real-time options of the process, each reporting whether it took effect.
 
-Options (the server holds ``/dev/cpu_dma_latency`` by default, the others are off): SCHED_FIFO priority, CPU affinity, ``mlockall``, timer slack
-(``prctl(PR_SET_TIMERSLACK)``), ``/dev/cpu_dma_latency`` = 0, and a spin margin before each
-deadline.  Each returns an :class:`OptionReport`; nothing fails silently.  The spin margin is
-only honoured under SCHED_FIFO: under SCHED_OTHER a spinning process loses its wake-up
+Options: SCHED_FIFO priority, CPU affinity, ``mlockall``, timer slack
+(``prctl(PR_SET_TIMERSLACK)``), ``/dev/cpu_dma_latency`` = 0 (the server's default; the others
+are off by default), and a spin margin before each deadline.  Each returns an
+:class:`OptionReport`; nothing fails silently.  The spin margin is only honoured under
+SCHED_FIFO: under SCHED_OTHER a spinning process loses its wake-up
 preemption and waits out whole scheduler ticks (docs/timing.md).
 """
 
