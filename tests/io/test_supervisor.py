@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import importlib
+from typing import TYPE_CHECKING
 
 import pytest
 
@@ -12,6 +13,9 @@ from bench_server.core.errors import ConfigError
 from bench_server.io import endpoint
 from bench_server.io.endpoint import Endpoint
 from bench_server.io.supervisor import Supervisor
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 
 class Probe(Endpoint):
@@ -131,3 +135,41 @@ def test_the_configuration_switches_kinds_on_in_registry_order() -> None:
     off = {k: (False, "t") for k in ("can.enabled", "modbus.enabled", "opcua.enabled")}
     cfg = load_config(None, {**off, "record.dir": ("out", "t")})
     assert endpoint.enabled(cfg) == ["control", "telemetry", "record"]
+
+
+def test_a_real_endpoint_that_cannot_listen_releases_the_ones_opened_before_it(
+    tmp_path: Path,
+) -> None:
+    """Modbus finds its port taken: exit as a config error, and CAN, control are closed again."""
+    import socket
+
+    import zmq
+
+    from bench_server.app import run_server
+    from bench_server.config.plant import load_bench_params
+
+    with socket.socket() as taken, socket.socket() as probe:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        probe.bind(("127.0.0.1", 0))
+        control_port = probe.getsockname()[1]
+        probe.close()
+        cfg = load_config(
+            None,
+            {
+                "control.endpoint": (f"tcp://127.0.0.1:{control_port}", "t"),
+                "modbus.port": (taken.getsockname()[1], "t"),
+                "socketcand.port": (0, "t"),
+                "opcua.enabled": (False, "t"),
+                "telemetry.enabled": (False, "t"),
+            },
+        )
+        with pytest.raises(ConfigError) as info:
+            run_server(cfg, load_bench_params(cfg), str(tmp_path / "t.bstl"), 1.0)
+    assert info.value.field == "modbus.port"
+    # the control socket opened before it is free again: it can be bound at once
+    rep = zmq.Context.instance().socket(zmq.REP)
+    try:
+        rep.bind(f"tcp://127.0.0.1:{control_port}")
+    finally:
+        rep.close(0)
