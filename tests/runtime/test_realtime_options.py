@@ -307,11 +307,21 @@ def test_as_nobody_every_privileged_option_is_refused_clearly() -> None:
         os.setgid(65534)
         os.setuid(65534)
 
-    proc = subprocess.run(
-        [python, "-c", code],
-        capture_output=True, text=True, cwd="/", preexec_fn=nobody, timeout=DEADLINE_S,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, check=False,
-    )  # fmt: skip
+    # the module alone (stdlib only), where nobody may read it: a checkout can be private
+    import tempfile
+
+    with tempfile.TemporaryDirectory(dir="/tmp") as tmp:
+        os.chmod(tmp, 0o755)
+        for rel in ("__init__.py", "runtime/__init__.py", "runtime/realtime.py"):
+            dst = Path(tmp, "bench_server", rel)
+            dst.parent.mkdir(mode=0o755, exist_ok=True)
+            shutil.copyfile(ROOT / "bench_server" / rel, dst)
+            os.chmod(dst, 0o644)
+        proc = subprocess.run(
+            [python, "-c", code],
+            capture_output=True, text=True, cwd="/", preexec_fn=nobody, timeout=DEADLINE_S,
+            env={"PYTHONPATH": tmp, "PATH": "/usr/bin:/bin"}, check=False,
+        )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     rep = {k: (v["effective"], v["detail"]) for k, v in json.loads(proc.stdout).items()}
     assert rep["sched_fifo"] == (
