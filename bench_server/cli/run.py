@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench_server.cli.common import Option, _emit, add_options, load
+from bench_server.cli.common import Option, _emit, add_options, load, overrides
+from bench_server.config.loader import source_of
 from bench_server.core.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -112,7 +113,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise ConfigError("option --record", "record.dir", str(err)) from err
         if args.timing_log is None:  # the whole run in one folder
             log = str(Path(cfg.record.dir) / "timing.bstl")
-    s, error, exit_code = _serve(cfg, params, log, args.config)
+    try:
+        s, error, exit_code = _serve(cfg, params, log, args.config)
+    except ConfigError as err:  # an endpoint's field: say where its value came from
+        if err.source != "configuration":
+            raise
+        where = source_of(err.field, args.config, overrides(args, RUN_OPTIONS))
+        raise ConfigError(where, err.field, err.reason) from err
     lat = s["latency"]
     line = (
         f"bench-server: stopped after {s['cycles']} cycles ({s['duration_s']:.1f} s): "

@@ -64,6 +64,29 @@ def validation_error(err: ValidationError) -> tuple[str, str]:
     return field or "<top level>", _describe(first)
 
 
+def source_of(
+    field: str, path: str | Path | None, overrides: Mapping[str, tuple[object, str]]
+) -> str:
+    """Where the value of ``field`` came from: a command-line option, the file, or the defaults.
+
+    A field counts as the option's when the option set it or a field inside it.
+    """
+    for dotted, (_value, option) in overrides.items():
+        if field == dotted or field.startswith(dotted + "."):
+            return f"option {option}"
+    if path is None:
+        return DEFAULTS
+    try:
+        node: Any = read_toml(Path(path))
+    except ConfigError:
+        return str(path)
+    for key in field.split("."):
+        if not isinstance(node, dict) or key not in node:
+            return f"{path} (default)"
+        node = node[key]
+    return str(path)
+
+
 def load_config(
     path: str | Path | None = None,
     overrides: Mapping[str, tuple[object, str]] | None = None,

@@ -25,8 +25,7 @@ import zmq
 import zmq.asyncio
 
 from bench_server.config.requests import parse_request
-from bench_server.core.errors import ConfigError
-from bench_server.io.endpoint import Endpoint, cancel
+from bench_server.io.endpoint import Endpoint, cancel, cannot_listen
 from bench_server.station.requests import (
     InjectFault,
     Pause,
@@ -164,9 +163,7 @@ class ControlKind(Endpoint):
         try:
             self.server = ControlServer(c.endpoint, self.handle, c.reply_timeout_s, self._ctx.stop)
         except zmq.ZMQError as err:
-            raise ConfigError(
-                "configuration", "control.endpoint", f"cannot bind {c.endpoint}: {err}"
-            ) from err
+            raise cannot_listen("control.endpoint", "control", c.endpoint, err) from err
         self._task = asyncio.create_task(self.server.serve(), name="control")
 
     def drain(self, station: Station) -> None:

@@ -16,8 +16,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import importlib
+import os
+import socket
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
+
+from bench_server.core.errors import ConfigError
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -119,6 +123,27 @@ KINDS: dict[str, str] = {
     "telemetry": "bench_server.io.telemetry",
     "record": "bench_server.io.recorder",
 }
+
+
+def cannot_listen(field: str, what: str, address: str, err: BaseException) -> ConfigError:
+    """Return the error of an endpoint that cannot bind: which endpoint, where, and why.
+
+    The source is ``configuration``; the CLI replaces it with where the value came from (the
+    option, the file or the defaults).
+    """
+    errno_ = getattr(err, "errno", None)
+    cause = os.strerror(errno_).lower() if isinstance(errno_, int) and errno_ > 0 else str(err)
+    return ConfigError("configuration", field, f"{what} cannot listen on {address}: {cause}")
+
+
+def bind_cause(host: str, port: int) -> OSError | None:
+    """Why ``host:port`` cannot be bound now (None: it can), for a library that does not say."""
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+            s.bind((host, port))
+    except OSError as err:
+        return err
+    return None
 
 
 async def cancel(task: asyncio.Task[Any] | None) -> None:

@@ -24,9 +24,9 @@ from pymodbus.datastore import ModbusServerContext
 from pymodbus.pdu import ExceptionResponse, ModbusPDU
 from pymodbus.server import ModbusTcpServer
 
-from bench_server.core.errors import ConfigError, ListenError
+from bench_server.core.errors import ListenError
 from bench_server.core.image import ProcessImage, Table
-from bench_server.io.endpoint import FieldbusKind
+from bench_server.io.endpoint import FieldbusKind, bind_cause, cannot_listen
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -193,8 +193,9 @@ class ModbusKind(FieldbusKind):
         self.server = ModbusEndpoint(self._image, mc.host, mc.port, mc.unit_id, mc.one_based)
         try:
             await self.server.start()
-        except OSError as err:
-            raise ConfigError("configuration", "modbus.port", str(err)) from err
+        except OSError as err:  # pymodbus does not say why: ask the socket
+            why = bind_cause(mc.host, mc.port) or err
+            raise cannot_listen("modbus.port", "Modbus/TCP", f"{mc.host}:{mc.port}", why) from err
 
     def describe(self) -> str:
         """Address, unit, numbering, tags."""

@@ -27,7 +27,8 @@ from asyncua.server.server import Server
 
 from bench_server.core.errors import BenchValueError, ConfigError, ListenError
 from bench_server.core.image import DType, ProcessImage, Tag
-from bench_server.io.endpoint import FieldbusKind, cancel
+from bench_server.core.signals import unit_of
+from bench_server.io.endpoint import FieldbusKind, cancel, cannot_listen
 
 if TYPE_CHECKING:
     from asyncua.common.node import Node
@@ -61,6 +62,55 @@ def _as_value(tag: Tag, value: float) -> Any:
     if vt in (ua.VariantType.Float, ua.VariantType.Double):
         return float(value)
     return round(value)
+
+
+#: UNECE Recommendation 20 common codes of the units the tag names end with
+UNECE = {
+    "rad/s": ("2A", "rad/s", "radian per second"),
+    "N*m": ("NU", "N·m", "newton metre"),
+    "bar": ("BAR", "bar", "bar"),
+    "W": ("WTT", "W", "watt"),
+    "degC": ("CEL", "°C", "degree Celsius"),
+    "s": ("SEC", "s", "second"),
+    "rpm": ("RPM", "r/min", "revolutions per minute"),
+    "mA": ("4K", "mA", "milliampere"),
+}
+
+
+def unit_id(code: str) -> int:
+    """Return the OPC UA ``UnitId`` of a UNECE code (Part 8: its bytes, first one highest)."""
+    out = 0
+    for c in code.encode("ascii"):
+        out = out << 8 | c
+    return out
+
+
+async def _add_analog_properties(node: Node, tag: Tag, ns: int) -> None:
+    """Give an analog variable ``EngineeringUnits`` (UNECE) and, with a range, ``EURange``."""
+    if tag.dtype == DType.BOOL:
+        return
+    unit = UNECE.get(unit_of(tag.name))
+    if unit is not None:
+        code, symbol, name = unit
+        eu = ua.EUInformation(
+            NamespaceUri="http://www.opcfoundation.org/UA/units/un/cefact",
+            UnitId=unit_id(code),
+            DisplayName=ua.LocalizedText(symbol),
+            Description=ua.LocalizedText(name),
+        )
+        await node.add_property(
+            ua.NodeId(f"{tag.name}.EngineeringUnits", ns),
+            ua.QualifiedName("EngineeringUnits", 0),
+            eu,
+            datatype=ua.NodeId(ua.ObjectIds.EUInformation),
+        )
+    if tag.minimum is not None and tag.maximum is not None:
+        await node.add_property(
+            ua.NodeId(f"{tag.name}.EURange", ns),
+            ua.QualifiedName("EURange", 0),
+            ua.Range(Low=float(tag.minimum), High=float(tag.maximum)),
+            datatype=ua.NodeId(ua.ObjectIds.Range),
+        )
 
 
 class _CheckedAttributes(AttributeService):
@@ -113,6 +163,8 @@ class OpcUaEndpoint:
             raise BenchValueError(f"not an opc.tcp://host:port URL: {endpoint!r}")
         for name in ("asyncua", "asyncua.server", "asyncua.uaprotocol"):
             logging.getLogger(name).setLevel(logging.ERROR)  # no-security and session notices
+        # its start failure (a taken port): reported once, by us, as a configuration error
+        logging.getLogger("asyncua.server.server").setLevel(logging.CRITICAL)
         self.image = image
         self.url = endpoint
         self.namespace_uri = namespace_uri
@@ -154,7 +206,10 @@ class OpcUaEndpoint:
         server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
         server.allow_remote_admin(False)
         self.ns = await server.register_namespace(self.namespace_uri)
-        folder = await server.nodes.objects.add_folder(ua.NodeId("PLC", self.ns), "PLC")
+        # the folder is ours: browse path Objects/<ns>:PLC (namespace 0 is the OPC Foundation's)
+        folder = await server.nodes.objects.add_folder(
+            ua.NodeId("PLC", self.ns), ua.QualifiedName("PLC", self.ns)
+        )
         for tag in self.image.tags.values():
             vt = variant_type(tag)
             nid = ua.NodeId(tag.name, self.ns)
@@ -164,6 +219,7 @@ class OpcUaEndpoint:
             )
             if tag.writable:
                 await node.set_writable()
+            await _add_analog_properties(node, tag, self.ns)
             self.tag_of[nid] = tag
             self._nodes.append((tag, node, vt))
             self._last[tag.name] = value
@@ -240,7 +296,8 @@ class OpcUaKind(FieldbusKind):
         try:
             await self.server.start()
         except OSError as err:
-            raise ConfigError("configuration", "opcua.endpoint", str(err)) from err
+            url = self._cfg.endpoint
+            raise cannot_listen("opcua.endpoint", "OPC UA", url, err.__cause__ or err) from err
 
     def describe(self) -> str:
         """URL, namespace."""

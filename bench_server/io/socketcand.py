@@ -24,8 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
-from bench_server.core.errors import ConfigError
-from bench_server.io.endpoint import Endpoint
+from bench_server.io.endpoint import Endpoint, cannot_listen
 
 if TYPE_CHECKING:
     from bench_server.io.endpoint import EndpointContext
@@ -204,7 +203,8 @@ class SocketcandKind(Endpoint):
             self.bridge = SocketcandServer(c.interface, c.channel, s.host, s.port)
             await self.bridge.start()
         except OSError as err:
-            raise ConfigError("configuration", "socketcand.port", f"cannot listen: {err}") from err
+            address = f"{s.host}:{s.port}"
+            raise cannot_listen("socketcand.port", "socketcand", address, err) from err
 
     def status(self) -> dict[str, Any] | None:
         """Port, counters, clients."""

@@ -14,8 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import zmq
 
-from bench_server.core.errors import ConfigError
-from bench_server.io.endpoint import Endpoint
+from bench_server.io.endpoint import Endpoint, cannot_listen
 
 if TYPE_CHECKING:
     from bench_server.io.endpoint import EndpointContext
@@ -101,9 +100,7 @@ class TelemetryKind(Endpoint):
         try:
             self.publisher = Publisher(tc.endpoint, tc.sndhwm)
         except zmq.ZMQError as err:
-            raise ConfigError(
-                "configuration", "telemetry.endpoint", f"cannot bind {tc.endpoint}: {err}"
-            ) from err
+            raise cannot_listen("telemetry.endpoint", "telemetry", tc.endpoint, err) from err
 
     def emit(self, station: Station, k: int) -> None:
         """Publish the cycle's timing record (in batches) and, every n-th cycle, the plant."""

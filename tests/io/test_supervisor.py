@@ -173,3 +173,57 @@ def test_a_real_endpoint_that_cannot_listen_releases_the_ones_opened_before_it(
         rep.bind(f"tcp://127.0.0.1:{control_port}")
     finally:
         rep.close(0)
+
+
+def _run_on_taken_port(tmp_path: Path, *args: str) -> str:
+    import subprocess
+    import sys
+
+    p = subprocess.run(
+        [sys.executable, "-m", "bench_server", "run", "--duration", "0.5",
+         "--timing-log", str(tmp_path / "t.bstl"), *args],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path, check=False,
+    )  # fmt: skip
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    lines = p.stderr.splitlines()
+    assert len(lines) == 1, p.stderr
+    return lines[0]
+
+
+def test_a_taken_port_names_the_endpoint_the_address_the_cause_and_the_source(
+    tmp_path: Path,
+) -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        cause = "address already in use"
+        # from the command line
+        line = _run_on_taken_port(tmp_path, "--modbus-port", str(port), "--no-opcua")
+        assert line == (
+            f"bench-server: option --modbus-port: modbus.port: Modbus/TCP cannot listen on "
+            f"127.0.0.1:{port}: {cause}"
+        )
+        # from a configuration file
+        cfg = tmp_path / "bench.toml"
+        cfg.write_text(f"[socketcand]\nport = {port}\n")
+        line = _run_on_taken_port(tmp_path, "--config", str(cfg), "--no-opcua")
+        assert line == (
+            f"bench-server: {cfg}: socketcand.port: socketcand cannot listen on "
+            f"127.0.0.1:{port}: {cause}"
+        )
+        line = _run_on_taken_port(
+            tmp_path, "--control", f"tcp://127.0.0.1:{port}", "--no-opcua", "--no-modbus"
+        )
+        assert line == (
+            f"bench-server: option --control: control.endpoint: control cannot listen on "
+            f"tcp://127.0.0.1:{port}: {cause}"
+        )
+        line = _run_on_taken_port(tmp_path, "--opcua-endpoint", f"opc.tcp://127.0.0.1:{port}")
+        assert line == (
+            f"bench-server: option --opcua-endpoint: opcua.endpoint: OPC UA cannot listen on "
+            f"opc.tcp://127.0.0.1:{port}: {cause}"
+        )
