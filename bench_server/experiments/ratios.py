@@ -6,7 +6,8 @@ control, the gear's three elements at ``hold_pressure_bar``):
 * ``design``: the ratio computed from the structure;
 * ``static_100`` / ``static_500``: ``R_T = w_in / w_out`` after ``settle_s`` at constant input
   torque and output speed 100 (500) rad/s; ``static_500`` is ``null`` where the input would
-  exceed ``input_speed_limit_rad_s``;
+  exceed ``input_speed_limit_rad_s``.  As on a bench the input turns forward: in reverse the
+  output speed is -100 (-500) rad/s (``output_speed_rad_s``, ``input_speed_rad_s``);
 * ``dynamic_max_abs_dev``: the largest ``|R_T - design|`` while the input torque reverses
   from ``+torque_nm`` to ``-torque_nm`` within ``reversal_s`` (the paper's acoustic
   measurement) and for ``hold_after_s`` afterwards, at 100 rad/s.
@@ -72,26 +73,34 @@ def run(
     bench = BatchBench(params, 1)
     for name, gear in params.train.gears.items():
         design = float(gear.ratio)
+        # as on a bench: the input machine turns forward, so in reverse the output turns back
+        sign = -1.0 if design < 0 else 1.0
         statics: dict[str, float | None] = {}
-        for w_out in (100.0, 500.0):
-            key = f"static_{int(w_out)}"
+        w_in_100 = None
+        for speed in (100.0, 500.0):
+            key = f"static_{int(speed)}"
+            w_out = sign * speed
             if abs(design * w_out) > s.input_speed_limit_rad_s:
                 statics[key] = None
                 continue
             bench.reset(name, w_out, s.hold_pressure_bar)
             rec = _schedule(bench, name, cmd_ma, np.full(n_settle, s.torque_nm), w_out)
             statics[key] = float(rec[-1, 0] / rec[-1, 1])
-        bench.reset(name, 100.0, s.hold_pressure_bar)
+            if speed == 100.0:
+                w_in_100 = float(rec[-1, 0])
+        bench.reset(name, sign * 100.0, s.hold_pressure_bar)
         ramp = np.linspace(s.torque_nm, -s.torque_nm, n_rev + 1)[1:]
         torque = np.concatenate(
             [np.full(n_settle, s.torque_nm), ramp, np.full(n_after, -s.torque_nm)]
         )
-        rec = _schedule(bench, name, cmd_ma, torque, 100.0)
+        rec = _schedule(bench, name, cmd_ma, torque, sign * 100.0)
         r_t = rec[n_settle:, 0] / rec[n_settle:, 1]
         traces[name] = r_t
         gears[name] = {
             "elements": list(gear.elements),
             "design": design,
+            "output_speed_rad_s": sign * 100.0,
+            "input_speed_rad_s": w_in_100,
             **statics,
             "dynamic_max_abs_dev": float(np.max(np.abs(r_t - design))),
             "static_matches_design_4_digits": all(

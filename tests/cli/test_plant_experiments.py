@@ -54,6 +54,16 @@ def test_static_ratio_equals_design_to_4_digits(ratios: tuple[dict, Path], gear:
 
 
 @pytest.mark.parametrize("gear", GEARS)
+def test_the_input_turns_forward_in_every_gear_the_output_backwards_in_reverse(
+    ratios: tuple[dict, Path], gear: str
+) -> None:
+    g = ratios[0]["gears"][gear]
+    assert g["input_speed_rad_s"] > 0.0  # as on a bench: the input machine turns forward
+    assert g["output_speed_rad_s"] == (-100.0 if gear == "R" else 100.0)
+    assert (g["static_100"] < 0.0) == (g["design"] < 0.0) == (gear == "R")  # the ratio's sign
+
+
+@pytest.mark.parametrize("gear", GEARS)
 def test_dynamic_ratio_deviation_within_limit(ratios: tuple[dict, Path], gear: str) -> None:
     dev = ratios[0]["gears"][gear]["dynamic_max_abs_dev"]
     assert 0.0 < dev <= 0.005  # the paper's model: up to 0.019 (reverse)
