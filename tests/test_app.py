@@ -365,6 +365,6 @@ def test_an_unwritable_timing_log_is_refused_before_any_endpoint_opens(tmp_path:
     )  # fmt: skip
     assert p.returncode == 2
     assert p.stderr == (
-        f"bench-server: configuration: runtime.timing_log: cannot write "
+        f"bench-server: option --timing-log: runtime.timing_log: cannot write "
         f"{tmp_path / 'missing' / 't.bstl'}: No such file or directory\n"
     )  # one line: no report, no ready line, no traceback

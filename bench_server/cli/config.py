@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 from typing import TYPE_CHECKING
 
-from bench_server.config.loader import load_config
+from bench_server.config.loader import load_config, source_of
+from bench_server.core.errors import ConfigError
 
 if TYPE_CHECKING:
     import argparse
@@ -20,7 +21,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
     params = load_bench_params(cfg, args.file)
     if cfg.can.enabled:
         build_matrix(cfg, params, args.file)
-    station_parts(cfg, params, None, args.file, image=True)  # tag map, defects, names
+    try:
+        station_parts(cfg, params, None, args.file, image=True)  # tag map, defects, names
+    except ConfigError as err:  # a field of the file: name the file
+        if err.source != "configuration":
+            raise
+        raise ConfigError(source_of(err.field, args.file, {}), err.field, err.reason) from err
     if args.print:
         print(json.dumps(cfg.model_dump(mode="json"), indent=2))
     else:

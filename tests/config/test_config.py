@@ -178,4 +178,4 @@ def test_names_the_transmission_lacks_are_config_errors_in_check_config_and_run(
         )  # fmt: skip
         assert p.returncode == 2, p.stderr
         assert "Traceback" not in p.stderr
-        assert f"configuration: {field}: {reason}" in p.stderr
+        assert f"bench-server: {bad}: {field}: {reason}" in p.stderr  # the file it came from
