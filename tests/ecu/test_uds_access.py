@@ -5,14 +5,17 @@ The expected answer of each (service, session, security) cell is derived from th
 
 * a SID served only in some sessions answers 0x7F elsewhere: 0x27, 0x2F and 0x31 need the
   extended or the EOL session, 0x2E (VIN, serial) the EOL session;
-* 0x2E, 0x2F and 0x31 need security access level 1 (0x33 while locked);
+* 0x2E, 0x2F and 0x31 need security access level 1 (0x33 while locked, before any length,
+  sub-function or identifier check: figure 5's SID security check);
 * everything else is served in every session, locked or not.
 
 The states are the five the server can be in: the default session is always locked (the
 unlock needs a non-default session, and every session change relocks).  A second table
-checks the ISO 14229-1 NRC order (figures 5 and 6) on requests with two faults: 0x11, then
-0x7F, then length / sub-function (0x13, 0x12, 0x7E), then the identifier's checks (0x31),
-then its security (0x33), and the service's own conditions and sequence (0x22, 0x24) last.
+checks the ISO 14229-1:2013 NRC order (figures 5 and 6) on requests with two faults: 0x11,
+then 0x7F, then the service's security (0x33: 0x2E, 0x2F and 0x31 need the unlock as a
+whole), then for a sub-function the minimum length (0x13), 0x12, 0x7E and the sub-function's
+sequence (0x24), then the total length (0x13), the identifier's checks (0x31), and the
+service's own conditions and sequence (0x22, 0x24) last (test_uds_nrc_order.py: every step).
 There is no programming session (0x10 0x02 -> 0x12), and a running routine answers 0x22 to
 everything but 0x3E.
 """
@@ -156,12 +159,13 @@ ORDER = {
         b"\x2e\xf1\x89" + VIN,
         Nrc.SERVICE_NOT_SUPPORTED_IN_ACTIVE_SESSION,
     ),
-    "2E length before security": (
-        "eol-locked",
-        b"\x2e\xf1",
+    "2E security before length": ("eol-locked", b"\x2e\xf1", Nrc.SECURITY_ACCESS_DENIED),
+    "2E security before DID": ("eol-locked", b"\x2e\xf1\x89" + VIN, Nrc.SECURITY_ACCESS_DENIED),
+    "2E length before DID": (
+        "eol-unlocked",
+        b"\x2e\xf1\x89",
         Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT,
     ),
-    "2E DID before security": ("eol-locked", b"\x2e\xf1\x89" + VIN, Nrc.REQUEST_OUT_OF_RANGE),
     "2E security before total length": (
         "eol-locked",
         b"\x2e\xf1\x90\x41",
@@ -172,32 +176,34 @@ ORDER = {
         b"\x2f\x02",
         Nrc.SERVICE_NOT_SUPPORTED_IN_ACTIVE_SESSION,
     ),
-    "2F length before security": (
-        "extended-locked",
-        b"\x2f\x02",
-        Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT,
-    ),
-    "2F DID before security": (
+    "2F security before length": ("extended-locked", b"\x2f\x02", Nrc.SECURITY_ACCESS_DENIED),
+    "2F security before DID": (
         "extended-locked",
         b"\x2f\x02\x99\x03\x00\x01",
-        Nrc.REQUEST_OUT_OF_RANGE,
+        Nrc.SECURITY_ACCESS_DENIED,
+    ),
+    "2F length before DID": (
+        "extended-unlocked",
+        b"\x2f\x02\x99",
+        Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT,
     ),
     "31 session before length": (
         "default",
         b"\x31\x01",
         Nrc.SERVICE_NOT_SUPPORTED_IN_ACTIVE_SESSION,
     ),
-    "31 length before security": (
-        "extended-locked",
-        b"\x31\x01",
-        Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT,
-    ),
-    "31 sub-function before security": (
+    "31 security before length": ("extended-locked", b"\x31\x01", Nrc.SECURITY_ACCESS_DENIED),
+    "31 security before sub-function": (
         "extended-locked",
         b"\x31\x04\x02\x01",
+        Nrc.SECURITY_ACCESS_DENIED,
+    ),
+    "31 security before RID": ("extended-locked", b"\x31\x01\x09\x99", Nrc.SECURITY_ACCESS_DENIED),
+    "31 sub-function before length": (
+        "extended-unlocked",
+        b"\x31\x04",
         Nrc.SUB_FUNCTION_NOT_SUPPORTED,
     ),
-    "31 RID before security": ("extended-locked", b"\x31\x01\x09\x99", Nrc.REQUEST_OUT_OF_RANGE),
     "31 security before conditions": (
         "extended-locked",
         b"\x31\x01\x02\x01\x03\x04\x00\xfa",
@@ -214,10 +220,10 @@ ORDER = {
         Nrc.SECURITY_ACCESS_DENIED,
     ),
     "31 sequence once allowed": ("eol-unlocked", b"\x31\x03\x02\x01", Nrc.REQUEST_SEQUENCE_ERROR),
-    "10 length before sub-function in session": (
+    "10 sub-function in session before total length": (
         "default",
         b"\x10\x40\x00",
-        Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT,
+        Nrc.SUB_FUNCTION_NOT_SUPPORTED_IN_ACTIVE_SESSION,
     ),
 }
 

@@ -280,9 +280,10 @@ def test_security_key_sequence_and_attempt_counter(uds: UdsServer) -> None:
     def key(s: int, flip: int = 0) -> bytes:
         return b"\x27\x02" + (s ^ uds.p.key_mask ^ flip).to_bytes(4, "big")
 
-    assert one(uds, b"\x27\x02\x01\x02") == b"\x7f\x27\x13"  # a key is four bytes
+    assert one(uds, b"\x27\x02\x01\x02") == b"\x7f\x27\x24"  # no seed: sequence before length
     s = seed()
-    assert one(uds, key(s, 1)) == b"\x7f\x27\x35"
+    assert one(uds, b"\x27\x02\x01\x02") == b"\x7f\x27\x13"  # a key is four bytes
+    assert one(uds, key(s, 1)) == b"\x7f\x27\x35"  # the short key did not use the seed up
     assert one(uds, key(s)) == b"\x7f\x27\x24"  # a wrong key uses the seed up
     assert one(uds, key(seed())) == b"\x67\x02"  # one wrong attempt so far, then success
     assert one(uds, key(s)) == b"\x7f\x27\x24"  # the seed is used up by the success too

@@ -13,10 +13,11 @@ unlocked), 0x2F (element pressure 0x0201.., extended/EOL and unlocked), 0x31 (0x
 shift, 0x0202 return-spring plateau; extended/EOL and unlocked), 0x19 (01, 02),
 0x14 (group FFFFFF), 0x3E.
 
-NRC order (ISO 14229-1 figures 5 and 6): 0x11 for an unknown SID, then 0x7F for a SID not
-served in the active session (:data:`SESSIONS_OF_SID`), before any length, sub-function or
-identifier check; security (0x33) is per identifier, after the identifier's own checks.
-A running routine answers 0x22 to everything but 0x3E first (a manufacturer-specific check).
+NRC order (ISO 14229-1:2013 figures 5 and 6): :data:`SERVICES` describes each SID and
+sub-function (sessions, security, sequence, length) and ``checks.first_failure`` applies the
+general checks in the standard's order before a handler runs; the handlers only add the
+service-specific checks (identifiers, data, conditions).  A running
+routine answers 0x22 to everything but 0x3E first (a manufacturer-specific check, figure 5).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from bench_server.ecu.dtc import AVAILABILITY_MASK
+from bench_server.ecu.uds.checks import Service, SubFunction, at_least, exactly, first_failure
+from bench_server.ecu.uds.checks import identifiers as did_list
 from bench_server.ecu.uds.codes import Nrc, Session, Sid, negative
 from bench_server.ecu.uds.routines import OverlapShiftRoutine, PlateauRoutine, RoutineError
 
@@ -46,12 +49,42 @@ ROUTINES: dict[int, type[OverlapShiftRoutine] | type[PlateauRoutine]] = {
 }
 STATES = {"S1": 1, "S2": 2, "S3": 3, "S4": 4}
 _NOT_DEFAULT = frozenset({Session.EXTENDED, Session.EOL})
-#: SIDs served only in some sessions (the others are served in every session)
-SESSIONS_OF_SID: dict[int, frozenset[Session]] = {
-    Sid.SECURITY_ACCESS: _NOT_DEFAULT,
-    Sid.WRITE_DATA_BY_IDENTIFIER: frozenset({Session.EOL}),
-    Sid.INPUT_OUTPUT_CONTROL_BY_IDENTIFIER: _NOT_DEFAULT,
-    Sid.ROUTINE_CONTROL: _NOT_DEFAULT,
+_ONE = SubFunction(exactly(2))  # a sub-function with no parameters
+_RID = SubFunction(at_least(4))  # routineControlType + routineIdentifier (+ options)
+#: every supported SID: sessions, security and sub-functions (the general checks' data)
+SERVICES: dict[int, Service] = {
+    Sid.DIAGNOSTIC_SESSION_CONTROL: Service(
+        sub_functions={
+            Session.DEFAULT: _ONE,
+            Session.EXTENDED: _ONE,
+            Session.EOL: SubFunction(exactly(2), sessions=_NOT_DEFAULT),
+        }
+    ),
+    Sid.ECU_RESET: Service(sub_functions={0x01: _ONE, 0x03: _ONE}),  # hard, soft
+    Sid.SECURITY_ACCESS: Service(
+        sessions=_NOT_DEFAULT,
+        sub_functions={  # requestSeed, sendKey (only after a seed)
+            0x01: _ONE,
+            0x02: SubFunction(exactly(6), sequenced=True),
+        },
+    ),
+    Sid.READ_DATA_BY_IDENTIFIER: Service(length=did_list),
+    Sid.WRITE_DATA_BY_IDENTIFIER: Service(
+        sessions=frozenset({Session.EOL}), secured=True, length=at_least(4)
+    ),
+    Sid.INPUT_OUTPUT_CONTROL_BY_IDENTIFIER: Service(
+        sessions=_NOT_DEFAULT, secured=True, length=at_least(4)
+    ),
+    Sid.ROUTINE_CONTROL: Service(
+        sessions=_NOT_DEFAULT, secured=True, sub_functions={0x01: _RID, 0x02: _RID, 0x03: _RID}
+    ),
+    # reportType has no suppress bit here: 0x81 is not a sub-function of this server
+    Sid.READ_DTC_INFORMATION: Service(
+        sub_functions={0x01: SubFunction(exactly(3)), 0x02: SubFunction(exactly(3))},
+        suppress_bit=False,
+    ),
+    Sid.CLEAR_DIAGNOSTIC_INFORMATION: Service(length=exactly(4)),
+    Sid.TESTER_PRESENT: Service(sub_functions={0x00: _ONE}),
 }
 
 
@@ -105,13 +138,15 @@ class UdsServer:
         sid = payload[0]
         if self.routine is not None and sid != Sid.TESTER_PRESENT:
             return [negative(sid, Nrc.CONDITIONS_NOT_CORRECT)]  # busy with a routine
-        handler = _HANDLERS.get(sid)
-        if handler is None:
-            return [negative(sid, Nrc.SERVICE_NOT_SUPPORTED)]
-        if self.session not in SESSIONS_OF_SID.get(sid, (self.session,)):
-            return [negative(sid, Nrc.SERVICE_NOT_SUPPORTED_IN_ACTIVE_SESSION)]
-        out = handler(self, payload, now_s)
+        nrc = first_failure(SERVICES.get(sid), payload, self)
+        if nrc is not None:
+            return [negative(sid, nrc)]
+        out = _HANDLERS[sid](self, payload, now_s)
         return [] if out is None else [out]
+
+    def in_sequence(self, sid: int, sub: int) -> bool:
+        """Figure 6's sequence check: sendKey (27 02) only after a requestSeed."""
+        return not (sid == Sid.SECURITY_ACCESS and sub == 0x02 and self._seed is None)
 
     def poll(self, now_s: float, plant: PlantOutputs | None) -> list[bytes]:
         """Advance the routine; return due responses; apply the S3 timeout."""
@@ -131,14 +166,8 @@ class UdsServer:
 
     # -- services ---------------------------------------------------------------------
     def _session_control(self, req: bytes, now_s: float) -> bytes | None:
-        if len(req) != 2:
-            return negative(req[0], Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         sub, suppress = req[1] & 0x7F, req[1] & 0x80
-        if sub not in Session._value2member_map_:
-            return negative(req[0], Nrc.SUB_FUNCTION_NOT_SUPPORTED)
         target = Session(sub)
-        if target == Session.EOL and self.session == Session.DEFAULT:
-            return negative(req[0], Nrc.SUB_FUNCTION_NOT_SUPPORTED_IN_ACTIVE_SESSION)
         if target == Session.DEFAULT:
             self._default_session()
         else:
@@ -150,49 +179,35 @@ class UdsServer:
         return bytes((0x50, sub)) + struct.pack(">HH", self.p.p2_ms, self.p.p2_star_ms // 10)
 
     def _ecu_reset(self, req: bytes, now_s: float) -> bytes | None:
-        if len(req) != 2:
-            return negative(req[0], Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         sub, suppress = req[1] & 0x7F, req[1] & 0x80
-        if sub not in (0x01, 0x03):
-            return negative(req[0], Nrc.SUB_FUNCTION_NOT_SUPPORTED)
         self._default_session()
         self.resets += 1
         return None if suppress else bytes((0x51, sub))
 
-    def _security(self, req: bytes, now_s: float) -> bytes:
-        sid = req[0]
-        if len(req) < 2:
-            return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
-        sub = req[1] & 0x7F
-        if sub == 0x01:
-            if len(req) != 2:
-                return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
+    def _security(self, req: bytes, now_s: float) -> bytes | None:
+        sid, suppress = req[0], req[1] & 0x80
+        if req[1] & 0x7F == 0x01:
             if now_s < self._locked_until:
                 return negative(sid, Nrc.REQUIRED_TIME_DELAY_NOT_EXPIRED)
-            if self.unlocked:
-                return bytes((0x67, 0x01, 0, 0, 0, 0))
-            self._seed_state = (self._seed_state * 1_103_515_245 + 12_345) & 0xFFFF_FFFF
-            self._seed = self._seed_state or 1
-            return bytes((0x67, 0x01)) + self._seed.to_bytes(4, "big")
-        if sub == 0x02:
-            if len(req) != 6:
-                return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
-            if self._seed is None:
-                return negative(sid, Nrc.REQUEST_SEQUENCE_ERROR)
-            key = int.from_bytes(req[2:6], "big")
-            if key != self._seed ^ self.p.key_mask:
-                self._attempts += 1
-                self._seed = None
-                if self._attempts >= self.p.max_attempts:
-                    self._attempts = 0
-                    self._locked_until = now_s + self.p.lockout_s
-                    return negative(sid, Nrc.EXCEEDED_NUMBER_OF_ATTEMPTS)
-                return negative(sid, Nrc.INVALID_KEY)
-            self.unlocked = True
+            seed = 0  # already unlocked: a zero seed
+            if not self.unlocked:
+                self._seed_state = (self._seed_state * 1_103_515_245 + 12_345) & 0xFFFF_FFFF
+                seed = self._seed = self._seed_state or 1
+            return None if suppress else bytes((0x67, 0x01)) + seed.to_bytes(4, "big")
+        assert self._seed is not None  # the sequence check (figure 6) came first
+        key = int.from_bytes(req[2:6], "big")
+        if key != self._seed ^ self.p.key_mask:
+            self._attempts += 1
             self._seed = None
-            self._attempts = 0
-            return bytes((0x67, 0x02))
-        return negative(sid, Nrc.SUB_FUNCTION_NOT_SUPPORTED)
+            if self._attempts >= self.p.max_attempts:
+                self._attempts = 0
+                self._locked_until = now_s + self.p.lockout_s
+                return negative(sid, Nrc.EXCEEDED_NUMBER_OF_ATTEMPTS)
+            return negative(sid, Nrc.INVALID_KEY)
+        self.unlocked = True
+        self._seed = None
+        self._attempts = 0
+        return None if suppress else bytes((0x67, 0x02))
 
     def _did_value(self, did: int) -> bytes | None:
         t = self.tcu
@@ -217,8 +232,6 @@ class UdsServer:
         return None
 
     def _read_did(self, req: bytes, now_s: float) -> bytes:
-        if len(req) < 3 or len(req) % 2 != 1:
-            return negative(req[0], Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         out = bytearray((0x62,))
         for i in range(1, len(req), 2):
             did = int.from_bytes(req[i : i + 2], "big")
@@ -230,13 +243,9 @@ class UdsServer:
 
     def _write_did(self, req: bytes, now_s: float) -> bytes:
         sid = req[0]
-        if len(req) < 4:
-            return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         did = int.from_bytes(req[1:3], "big")
         if did not in (DID_VIN, DID_SERIAL):
             return negative(sid, Nrc.REQUEST_OUT_OF_RANGE)
-        if not self.unlocked:
-            return negative(sid, Nrc.SECURITY_ACCESS_DENIED)
         data = req[3:]
         if did == DID_VIN and len(data) != 17:
             return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
@@ -250,15 +259,11 @@ class UdsServer:
 
     def _io_control(self, req: bytes, now_s: float) -> bytes:
         sid = req[0]
-        if len(req) < 4:
-            return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         did = int.from_bytes(req[1:3], "big")
         k = did - DID_IO_BASE
         names = self.tcu.p.elements
         if not 0 <= k < len(names):
             return negative(sid, Nrc.REQUEST_OUT_OF_RANGE)
-        if not self.unlocked:
-            return negative(sid, Nrc.SECURITY_ACCESS_DENIED)
         param = req[3]
         name = names[k]
         if param == 0x00:  # returnControlToECU
@@ -277,22 +282,15 @@ class UdsServer:
         now_bar = self.tcu.commanded_bar()[k]
         return bytes((0x6F,)) + req[1:4] + struct.pack(">H", round(now_bar * 1000))
 
-    def _routine(self, req: bytes, now_s: float) -> bytes:
-        sid = req[0]
-        if len(req) < 4:
-            return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
-        sub = req[1] & 0x7F
-        if sub not in (0x01, 0x02, 0x03):
-            return negative(sid, Nrc.SUB_FUNCTION_NOT_SUPPORTED)
+    def _routine(self, req: bytes, now_s: float) -> bytes | None:
+        sid, sub, suppress = req[0], req[1] & 0x7F, req[1] & 0x80
         rid = int.from_bytes(req[2:4], "big")
         if rid not in ROUTINES:
             return negative(sid, Nrc.REQUEST_OUT_OF_RANGE)
-        if not self.unlocked:
-            return negative(sid, Nrc.SECURITY_ACCESS_DENIED)
         if sub == 0x03:
             if rid not in self._results:
                 return negative(sid, Nrc.REQUEST_SEQUENCE_ERROR)
-            return bytes((0x71, 0x03)) + req[2:4] + self._results[rid]
+            return None if suppress else bytes((0x71, 0x03)) + req[2:4] + self._results[rid]
         if sub == 0x02:
             return negative(sid, Nrc.REQUEST_SEQUENCE_ERROR)  # nothing running to stop
         try:
@@ -310,14 +308,7 @@ class UdsServer:
         return bytes((0x71, 0x01)) + self._routine_rid.to_bytes(2, "big") + record
 
     def _read_dtc(self, req: bytes, now_s: float) -> bytes:
-        sid = req[0]
-        if len(req) < 2:
-            return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         sub = req[1]
-        if sub not in (0x01, 0x02):
-            return negative(sid, Nrc.SUB_FUNCTION_NOT_SUPPORTED)
-        if len(req) != 3:
-            return negative(sid, Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         found = self.tcu.dtcs.matching(req[2])
         if sub == 0x01:
             return bytes((0x59, 0x01, AVAILABILITY_MASK, 0x01)) + struct.pack(">H", len(found))
@@ -325,18 +316,12 @@ class UdsServer:
         return bytes((0x59, 0x02, AVAILABILITY_MASK)) + body
 
     def _clear_dtc(self, req: bytes, now_s: float) -> bytes:
-        if len(req) != 4:
-            return negative(req[0], Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
         if req[1:4] != b"\xff\xff\xff":
             return negative(req[0], Nrc.REQUEST_OUT_OF_RANGE)
         self.tcu.dtcs.clear()
         return bytes((0x54,))
 
     def _tester_present(self, req: bytes, now_s: float) -> bytes | None:
-        if len(req) != 2:
-            return negative(req[0], Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
-        if req[1] & 0x7F != 0x00:
-            return negative(req[0], Nrc.SUB_FUNCTION_NOT_SUPPORTED)
         return None if req[1] & 0x80 else bytes((0x7E, 0x00))
 
 
