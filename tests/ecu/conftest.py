@@ -45,3 +45,27 @@ def unlock(uds: UdsServer, session: int = 0x03, now: float = 0.0) -> None:
     seed = uds.request(b"\x27\x01", now)[0][2:6]
     key = (int.from_bytes(seed, "big") ^ uds.p.key_mask).to_bytes(4, "big")
     assert uds.request(b"\x27\x02" + key, now) == [b"\x67\x02"]
+
+
+#: the five states the server can be in: name -> (session, unlocked); the default session is
+#: always locked (the unlock needs a non-default session, and every session change relocks)
+STATES = {
+    "default": (0x01, False),
+    "extended-locked": (0x03, False),
+    "extended-unlocked": (0x03, True),
+    "eol-locked": (0x40, False),
+    "eol-unlocked": (0x40, True),
+}
+
+
+def enter(uds: UdsServer, state: str) -> None:
+    """Bring the server into one of :data:`STATES`."""
+    session, unlocked = STATES[state]
+    if unlocked:
+        unlock(uds, session)
+        return
+    if session != 0x01:
+        assert uds.request(b"\x10\x03", 0.0)[0][:2] == b"\x50\x03"
+    if session == 0x40:
+        assert uds.request(b"\x10\x40", 0.0)[0][:2] == b"\x50\x40"
+    assert (uds.session, uds.unlocked) == (session, False)

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 from bench_server.ecu.uds.codes import Nrc
-from tests.ecu.conftest import unlock
+from tests.ecu.conftest import STATES, enter
 
 if TYPE_CHECKING:
     from bench_server.ecu.tcu import Tcu
@@ -35,13 +35,6 @@ if TYPE_CHECKING:
 
 DEFAULT, EXTENDED, EOL = 0x01, 0x03, 0x40
 ALL = frozenset({DEFAULT, EXTENDED, EOL})
-STATES = {  # name: (session, unlocked)
-    "default": (DEFAULT, False),
-    "extended-locked": (EXTENDED, False),
-    "extended-unlocked": (EXTENDED, True),
-    "eol-locked": (EOL, False),
-    "eol-unlocked": (EOL, True),
-}
 #: the rule: the sessions a SID is served in, and the SIDs that need the unlock
 SESSIONS = {0x10: ALL, 0x11: ALL, 0x14: ALL, 0x19: ALL, 0x22: ALL, 0x3E: ALL,
             0x27: {EXTENDED, EOL}, 0x2F: {EXTENDED, EOL}, 0x31: {EXTENDED, EOL},
@@ -63,18 +56,6 @@ SERVICES = {
     "31 start plateau": (b"\x31\x01\x02\x02\x00", b"\x7f\x31\x78"),  # accepted, then pending
     "3E tester present": (b"\x3e\x00", b"\x7e\x00"),
 }
-
-
-def enter(uds: UdsServer, state: str) -> None:
-    session, unlocked = STATES[state]
-    if unlocked:
-        unlock(uds, session)
-        return
-    if session != DEFAULT:
-        assert uds.request(b"\x10\x03", 0.0)[0][:2] == b"\x50\x03"
-    if session == EOL:
-        assert uds.request(b"\x10\x40", 0.0)[0][:2] == b"\x50\x40"
-    assert (uds.session, uds.unlocked) == (session, False)
 
 
 def expected_refusal(sid: int, state: str) -> bytes | None:
