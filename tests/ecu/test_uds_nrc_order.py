@@ -249,3 +249,10 @@ def test_sub_function_security_comes_after_its_session_and_before_its_sequence()
     )
     assert first_failure(service, h("aa 01 00"), ready) is None
     assert first_failure(None, h("aa"), ready) == Nrc.SERVICE_NOT_SUPPORTED
+
+
+def test_every_described_service_has_a_handler() -> None:
+    """The checks' table and the dispatch table name the same SIDs (no KeyError after checks)."""
+    from bench_server.ecu.uds import server
+
+    assert set(server.SERVICES) == set(server._HANDLERS)
