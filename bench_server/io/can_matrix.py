@@ -4,9 +4,11 @@ The mapping between DBC signals and the TCU's values is configuration (``[can.ma
 user's own DBC works without code changes.  Per message, when it has the configured counter and
 checksum signals (``Alive``, ``Checksum`` by default):
 
-* **checksum**: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over the frame's bytes
-  with the checksum field zeroed, followed by the CAN id as two big-endian bytes;
-* **alive counter**: 4-bit, +1 per frame mod 16; a receiver refuses a repeated value;
+* **checksum**: a profile per message (:mod:`bench_server.io.can_e2e`), by default
+  CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over the payload bytes as received with
+  the checksum field zeroed in place, followed by the CAN id as two big-endian bytes;
+* **alive counter**: 4-bit, +1 per frame mod 16; a repeat is refused, a step of up to
+  ``max_delta_counter`` accepted (lost frames counted), a larger one refused;
 * **DLC** must equal the DBC length.
 
 Rejected frames are counted by reason.  A received message is *fresh* for
@@ -20,9 +22,16 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import cantools
-from crccheck.crc import Crc8SaeJ1850  # type: ignore[import-untyped]
 
-from bench_server.core.errors import BenchValueError
+from bench_server.io.can_e2e import (
+    COUNTER_MODULO,
+    E2E,
+    E2ESettings,
+    MatrixError,
+    Profile,
+    crc8_sae_j1850,
+    resolve,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Mapping
@@ -31,13 +40,12 @@ if TYPE_CHECKING:
     import can
 
 
-class MatrixError(BenchValueError):
-    """The DBC or the mapping is unusable; the message names the signal."""
+__all__ = ["CanMatrix", "MatrixCounters", "MatrixError", "crc8", "encode_command"]
 
 
 def crc8(data: bytes, frame_id: int) -> int:
     """CRC-8/SAE-J1850 over ``data`` and the id (big-endian, 2 bytes)."""
-    return int(Crc8SaeJ1850.calc(data + (frame_id & 0xFFFF).to_bytes(2, "big")))
+    return crc8_sae_j1850(data + (frame_id & 0xFFFF).to_bytes(2, "big"))
 
 
 @dataclass
@@ -66,6 +74,8 @@ class MatrixCounters:
     bad_checksum: int = 0
     stale_counter: int = 0
     counter_jumps: int = 0
+    lost_frames: int = 0
+    wrong_sequence: int = 0
     decode_errors: int = 0
     tx: int = 0
 
@@ -78,9 +88,12 @@ class CanMatrix:
     :param tx_map: TCU output name -> ``"Message.Signal"``.
     :param counter_signal: alive-counter signal name in protected messages.
     :param checksum_signal: checksum signal name in protected messages.
-    :param use_checksum: check and fill checksums.
+    :param use_checksum: check and fill checksums (profile ``crc8_sae_j1850``) by default.
     :param timeout_cycles: freshness of a received message in cycle times.
-    :raises MatrixError: unreadable DBC, unknown message or signal, message without cycle time.
+    :param max_delta_counter: default largest accepted alive-counter step (15 = any but 0).
+    :param e2e: message name -> its own profile, data id, counter step.
+    :raises MatrixError: unreadable DBC, unknown message or signal, message without cycle time,
+        unusable E2E settings.
     """
 
     def __init__(
@@ -92,6 +105,8 @@ class CanMatrix:
         checksum_signal: str = "Checksum",
         use_checksum: bool = True,
         timeout_cycles: float = 3.0,
+        max_delta_counter: int = COUNTER_MODULO - 1,
+        e2e: Mapping[str, E2ESettings] | None = None,
     ) -> None:
         """Load the DBC and resolve the mapping."""
         try:
@@ -106,14 +121,22 @@ class CanMatrix:
         self.use_checksum = use_checksum
         self.timeout_cycles = timeout_cycles
         self.counters = MatrixCounters()
+        self.max_delta_counter = max_delta_counter
+        self._e2e_settings = dict(e2e or {})
+        for name in self._e2e_settings:
+            if name not in {m.name for m in db.messages}:
+                raise MatrixError(f"e2e: no message {name!r} in the DBC")
+        self._e2e: dict[int, E2E] = {}
         self.rx_map = {k: self._resolve(k, v) for k, v in rx_map.items()}
         self.tx_map = {k: self._resolve(k, v) for k, v in tx_map.items()}
         self._rx: dict[int, _Rx] = {}
         for msg, _sig in self.rx_map.values():
             self._rx.setdefault(msg.frame_id, _Rx(msg, self._period(msg)))
+            self.e2e(msg)
         self._tx: dict[int, _Tx] = {}
         for msg, _sig in self.tx_map.values():
             self._tx.setdefault(msg.frame_id, _Tx(msg, self._period(msg)))
+            self.e2e(msg)
         self._tx_signals: dict[int, list[tuple[str, Any]]] = {}
         for name, (msg, sig) in self.tx_map.items():
             self._tx_signals.setdefault(msg.frame_id, []).append((name, sig))
@@ -135,9 +158,23 @@ class CanMatrix:
             raise MatrixError(f"message {msg.name} has no GenMsgCycleTime")
         return float(msg.cycle_time) / 1000.0
 
-    def _protected(self, msg: Any) -> tuple[bool, bool]:
-        names = {s.name for s in msg.signals}
-        return self.counter_signal in names, self.use_checksum and self.checksum_signal in names
+    def e2e(self, msg: Any) -> E2E:
+        """Return the resolved protection of DBC message ``msg``.
+
+        :raises MatrixError: unusable settings for it.
+        """
+        got = self._e2e.get(msg.frame_id)
+        if got is None:
+            sig = next((s for s in msg.signals if s.name == self.checksum_signal), None)
+            field = None if sig is None else (sig.start, sig.length, sig.byte_order)
+            default: Profile = "crc8_sae_j1850" if self.use_checksum else "none"
+            settings = self._e2e_settings.get(msg.name, E2ESettings())
+            got = resolve(msg.name, field, settings, default, self.max_delta_counter)
+            self._e2e[msg.frame_id] = got
+        return got
+
+    def _has_counter(self, msg: Any) -> bool:
+        return any(s.name == self.counter_signal for s in msg.signals)
 
     @property
     def rx_ids(self) -> frozenset[int]:
@@ -165,26 +202,33 @@ class CanMatrix:
         except Exception:  # cantools: malformed payload
             c.decode_errors += 1
             return False
-        has_counter, has_crc = self._protected(rx.msg)
-        if has_crc:
-            raw = dict(values)
-            raw[self.checksum_signal] = 0
-            expect = crc8(bytes(rx.msg.encode(raw, strict=False)), rx.msg.frame_id)
-            if int(values[self.checksum_signal]) != expect:
-                c.bad_checksum += 1
-                return False
-        if has_counter:
-            cnt = int(values[self.counter_signal])
-            if rx.last_counter is not None:
-                if cnt == rx.last_counter:
-                    c.stale_counter += 1
-                    return False
-                if (cnt - rx.last_counter) % 16 != 1:
-                    c.counter_jumps += 1  # frames were lost; the value itself is good
-            rx.last_counter = cnt
+        e2e = self.e2e(rx.msg)
+        if e2e.checked and not e2e.verify(data, can_id):  # over the bytes as received
+            c.bad_checksum += 1
+            return False
+        if self._has_counter(rx.msg) and not self._counter_ok(rx, int(values[self.counter_signal])):
+            return False
         rx.values = {k: float(v) for k, v in values.items()}
         rx.last_t = t_s
         c.rx_ok += 1
+        return True
+
+    def _counter_ok(self, rx: _Rx, cnt: int) -> bool:
+        """Apply the alive-counter rule (module docstring of :mod:`can_e2e`) to ``cnt``."""
+        c = self.counters
+        last, rx.last_counter = rx.last_counter, cnt
+        if last is None:
+            return True
+        delta = (cnt - last) % COUNTER_MODULO
+        if delta == 0:
+            c.stale_counter += 1
+            return False
+        if delta > self.e2e(rx.msg).max_delta_counter:
+            c.wrong_sequence += 1  # refused; cnt is the new reference (re-synchronisation)
+            return False
+        if delta > 1:
+            c.counter_jumps += 1  # frames were lost; the value itself is good
+            c.lost_frames += delta - 1
         return True
 
     def command(self, t_s: float) -> dict[str, float] | None:
@@ -213,14 +257,13 @@ class CanMatrix:
                 if hi is not None:
                     v = min(hi, v)
                 data[sig.name] = v
-            has_counter, has_crc = self._protected(tx.msg)
-            if has_counter:
+            if self._has_counter(tx.msg):
                 data[self.counter_signal] = tx.counter
-                tx.counter = (tx.counter + 1) % 16
+                tx.counter = (tx.counter + 1) % COUNTER_MODULO
             payload = bytes(tx.msg.encode(data, strict=False))
-            if has_crc:
-                data[self.checksum_signal] = crc8(payload, fid)
-                payload = bytes(tx.msg.encode(data, strict=False))
+            e2e = self.e2e(tx.msg)
+            if e2e.checked:
+                payload = e2e.protect(payload, fid)
             self.counters.tx += 1
             out.append((fid, payload))
         return out
@@ -232,8 +275,8 @@ def encode_command(
     """Encode a protected receive message as an automation would (tests, benchmarks)."""
     msg = matrix.db.get_message_by_name(message)
     data = {s.name: 0.0 for s in msg.signals} | signals
-    data[matrix.counter_signal] = counter % 16
+    data[matrix.counter_signal] = counter % COUNTER_MODULO
     data[matrix.checksum_signal] = 0
     payload = bytes(msg.encode(data, strict=False))
-    data[matrix.checksum_signal] = crc8(payload, msg.frame_id)
-    return bytes(msg.encode(data, strict=False))
+    e2e = matrix.e2e(msg)
+    return e2e.protect(payload, msg.frame_id) if e2e.checked else payload
