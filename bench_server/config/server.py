@@ -142,6 +142,30 @@ def _default_tx() -> dict[str, str]:
     return out
 
 
+class CanE2EConfig(_Model):
+    """End-to-end protection of one message (``[can.matrix.e2e.<Message>]``, docs/protocols.md)."""
+
+    profile: Literal["crc8_sae_j1850", "autosar_p1", "none"] | None = Field(
+        None,
+        description="checksum profile: crc8_sae_j1850 (payload + id), autosar_p1 (data id + "
+        "payload without the CRC byte) or none; default: [can.matrix] checksum",
+    )
+    data_id: int | None = Field(
+        None, ge=0, le=0xFFFF, description="AUTOSAR data id (autosar_p1 only, required there)"
+    )
+    max_delta_counter: int | None = Field(
+        None, ge=1, le=15, description="largest accepted alive-counter step; default: [can.matrix]"
+    )
+
+    @model_validator(mode="after")
+    def _data_id(self) -> Self:
+        if self.profile == "autosar_p1" and self.data_id is None:
+            raise BenchValueError("data_id is required for profile autosar_p1")
+        if self.profile != "autosar_p1" and self.data_id is not None:
+            raise BenchValueError("data_id is only used by profile autosar_p1")
+        return self
+
+
 class CanMatrixConfig(_Model):
     """DBC and the mapping DBC signal <-> TCU value (swap in your own DBC here)."""
 
@@ -164,6 +188,16 @@ class CanMatrixConfig(_Model):
     )
     timeout_cycles: float = Field(
         3.0, gt=0.0, description="a command message is stale after this many cycle times"
+    )
+    max_delta_counter: int = Field(
+        15,
+        ge=1,
+        le=15,
+        description="largest accepted alive-counter step (1 = no frame may be lost; 15 = any "
+        "step but a repeat); a larger step is refused as a wrong sequence",
+    )
+    e2e: dict[str, CanE2EConfig] = Field(
+        default_factory=dict, description="message name -> its own E2E profile, data id, step"
     )
 
 

@@ -18,6 +18,7 @@ from bench_server.core.image import LIMITS, DType, ProcessImage, Tag
 from bench_server.core.signals import Catalog, Signal, unit_of
 from bench_server.ecu.tcu import TcuParams
 from bench_server.ecu.uds.server import UdsParams
+from bench_server.io.can_e2e import E2ESettings
 from bench_server.io.can_matrix import CanMatrix, MatrixError
 from bench_server.plant.defects import Defect
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, PlcInputs, PlcParams
@@ -194,12 +195,17 @@ def build_matrix(cfg: BenchConfig, params: BenchParams, config_path: str | None)
         if f"pressure_bar.{n}" not in mc.rx:
             raise ConfigError("configuration", f"can.matrix.rx.pressure_bar.{n}", "missing")
     try:
+        e2e = {
+            name: E2ESettings(e.profile, e.data_id, e.max_delta_counter)
+            for name, e in mc.e2e.items()
+        }
         return CanMatrix(
             path, mc.rx, mc.tx, mc.counter_signal, mc.checksum_signal,
-            mc.checksum != "none", mc.timeout_cycles,
+            mc.checksum != "none", mc.timeout_cycles, mc.max_delta_counter, e2e,
         )  # fmt: skip
     except MatrixError as err:
-        raise ConfigError(str(path), "can.matrix", str(err)) from err
+        field = "can.matrix.e2e" if str(err).startswith("e2e") else "can.matrix"
+        raise ConfigError(str(path), field, str(err)) from err
 
 
 def _check_names(cfg: BenchConfig, params: BenchParams) -> None:

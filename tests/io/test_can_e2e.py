@@ -12,7 +12,11 @@ import cantools
 import pytest
 from crccheck.crc import Crc8SaeJ1850  # type: ignore[import-untyped]
 
+from bench_server.config import load_config
+from bench_server.config.plant import load_bench_params
 from bench_server.config.server import _default_rx, _default_tx
+from bench_server.config.station import build_matrix
+from bench_server.core.errors import ConfigError
 from bench_server.io.can_e2e import E2ESettings, crc8_sae_j1850, field_bits, read_field
 from bench_server.io.can_matrix import CanMatrix, MatrixError
 
@@ -204,3 +208,51 @@ def test_autosar_p1_needs_a_byte_aligned_8_bit_checksum_and_a_data_id() -> None:
     with pytest.raises(MatrixError, match="no message 'Nope'"):
         matrix(Nope=E2ESettings("none"))
 
+
+def _load(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "e2e.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_config_per_message_profile(tmp_path: Path) -> None:
+    path = _load(
+        tmp_path,
+        "[can.matrix.e2e.EOL_Cmd_A]\n"
+        'profile = "autosar_p1"\ndata_id = 0x0123\nmax_delta_counter = 2\n',
+    )
+    cfg = load_config(path)
+    e = cfg.can.matrix.e2e["EOL_Cmd_A"]
+    assert (e.profile, e.data_id, e.max_delta_counter) == ("autosar_p1", 0x0123, 2)
+    m = build_matrix(cfg, load_bench_params(cfg, path), str(path))
+    assert m.receive_frame(0x201, BODY + b"\x28", 0.0)
+    assert m.receive_frame(0x201, cmd_a(5, data_id=0x0123), 0.01)  # a step of 2
+    assert not m.receive_frame(0x201, cmd_a(8, data_id=0x0123), 0.02)  # a step of 3
+    assert m.counters.wrong_sequence == 1
+
+
+@pytest.mark.parametrize(
+    ("text", "field", "reason"),
+    [
+        ('profile = "autosar_p1"', "can.matrix.e2e.EOL_Cmd_A", "data_id"),
+        ('profile = "crc8"', "can.matrix.e2e.EOL_Cmd_A.profile", "autosar_p1"),
+        ("max_delta_counter = 16", "can.matrix.e2e.EOL_Cmd_A.max_delta_counter", "15"),
+        ("max_delta_counter = 0", "can.matrix.e2e.EOL_Cmd_A.max_delta_counter", "1"),
+        ('profile = "autosar_p1"\ndata_id = 65536', "can.matrix.e2e.EOL_Cmd_A.data_id", "65535"),
+        ('profile = "none"\ndata_id = 1', "can.matrix.e2e.EOL_Cmd_A", "data_id"),
+        ("crc = 1", "can.matrix.e2e.EOL_Cmd_A.crc", "xtra"),
+    ],
+)
+def test_config_errors_name_the_field(tmp_path: Path, text: str, field: str, reason: str) -> None:
+    path = _load(tmp_path, f"[can.matrix.e2e.EOL_Cmd_A]\n{text}\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.field == field
+    assert reason in info.value.line()
+
+
+def test_config_unknown_message_is_a_config_error(tmp_path: Path) -> None:
+    path = _load(tmp_path, '[can.matrix.e2e.Nope]\nprofile = "none"\n')
+    cfg = load_config(path)
+    with pytest.raises(ConfigError, match="no message 'Nope'"):
+        build_matrix(cfg, load_bench_params(cfg, path), str(path))
