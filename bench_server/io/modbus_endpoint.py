@@ -1,14 +1,16 @@
 """Modbus/TCP server (pymodbus, pinned) over a :class:`~bench_server.core.image.ProcessImage`.
 
-pymodbus does the framing, function-code dispatch and protocol limits (unknown function ->
-exception 01, quantities over 125 registers / 2000 bits -> 03); this module supplies the
-datastore.  Reads come from the image the cycle publishes; writes are validated against the
-tag map (02: not a writable tag or a split 32-bit tag; 03: out of range, not applied) and
-queued as ``(name, value)`` for the cycle to apply at its boundary, so the cycle stays the
-single writer.  Addresses are 0-based on the wire; ``one_based`` shifts the configured map
-by one for automation written against 1-based references.  Requests for another unit id get
-exception 0x0B (gateway target failed to respond), whatever the function code: the ones
-pymodbus answers without the datastore (07, 08, 0B, 0C, 11, 18, 2B) are refused on receipt.
+pymodbus does the framing and function-code dispatch; this module supplies the datastore and,
+before pymodbus decodes a request, the spec's checks (:mod:`bench_server.io.modbus_checks`:
+unsupported function -> exception 01, quantity or byte count out of limits or inconsistent ->
+03, both with the request's function code | 0x80).  Reads come from the image the cycle
+publishes; writes are validated against the tag map (02: not a writable tag or a split 32-bit
+tag; 03: out of range, not applied) and queued as ``(name, value)`` for the cycle to apply at
+its boundary, so the cycle stays the single writer.  Addresses are 0-based on the wire;
+``one_based`` shifts the configured map by one for automation written against 1-based
+references.  Requests for another unit id get exception 0x0B (gateway target failed to
+respond), whatever the function code: the ones pymodbus answers without the datastore (07,
+08, 0B, 0C, 11, 2B) and the ones the checks refuse are refused on receipt.
 FC05/FC06 answer with the echo of the request (the spec's normal response) although the
 value reaches the image only at the next cycle boundary.
 """
@@ -21,12 +23,13 @@ from typing import TYPE_CHECKING, Any
 
 from pymodbus.constants import ExcCodes
 from pymodbus.datastore import ModbusServerContext
-from pymodbus.pdu import ExceptionResponse, ModbusPDU
+from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
 from pymodbus.server import ModbusTcpServer
 
 from bench_server.core.errors import ConfigError, ListenError
 from bench_server.core.image import ProcessImage, Table
 from bench_server.io.endpoint import FieldbusKind
+from bench_server.io.modbus_checks import ILLEGAL_VALUE, check
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -49,6 +52,28 @@ class _Refused(ModbusPDU):
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
         return ExceptionResponse(self.function_code, ExcCodes.GATEWAY_NO_RESPONSE)
+
+
+class _Rejected(ModbusPDU):
+    """A request the spec's checks refuse: answered ``function_code | 0x80, code``."""
+
+    def __init__(self, function_code: int, code: int) -> None:
+        super().__init__()
+        self.function_code, self.code = function_code, code
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        context.ep.exceptions += 1
+        return ExceptionResponse(self.function_code, self.code)
+
+
+class _CheckedDecoder(DecodePDU):
+    """pymodbus' request decoder behind the spec's checks (it sees only what they pass)."""
+
+    def decode(self, frame: bytes) -> ModbusPDU | None:
+        if (code := check(frame)) is not None:
+            return _Rejected(frame[0], code)
+        pdu = super().decode(frame)  # None: a structure the checks let through (08, 2B)
+        return pdu if pdu is not None else _Rejected(frame[0], ILLEGAL_VALUE)
 
 
 class _Context(ModbusServerContext):
@@ -134,11 +159,16 @@ class ModbusEndpoint:
         self.server = ModbusTcpServer(
             _Context(self), address=(host, port), trace_pdu=self._refuse_other_units
         )
+        self.server.decoder = _CheckedDecoder(True)  # each connection's framer takes this one
         self._task: Any = None
 
     def _refuse_other_units(self, sending: bool, pdu: ModbusPDU) -> ModbusPDU:
-        """Received requests for another unit id outside the datastore: answer 0x0B."""
-        if sending or pdu.dev_id in (self.unit_id, 0) or pdu.function_code in TABLE_OF_FC:
+        """Received requests for another unit id outside the datastore: answer 0x0B.
+
+        Also those the checks refused: no unit behind a gateway answered them.
+        """
+        served = pdu.function_code in TABLE_OF_FC and not isinstance(pdu, _Rejected)
+        if sending or pdu.dev_id in (self.unit_id, 0) or served:
             return pdu  # datastore function codes: refused by the context (counted there)
         self.exceptions += 1
         return _Refused(pdu)

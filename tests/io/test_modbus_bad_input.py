@@ -44,23 +44,21 @@ def healthy(port: int) -> bool:
 
 
 @pytest.mark.parametrize(
-    "pdu",
+    ("pdu", "answer"),
     [
-        b"\x03\x00\x00\x00\x7e",  # 126 registers: over the limit of 125
-        b"\x01\x00\x00\x07\xd1",  # 2001 coils: over the limit of 2000
-        b"\x41",  # unknown function code
+        (b"\x03\x00\x00\x00\x7e", b"\x83\x03"),  # 126 registers: over the limit of 125
+        (b"\x01\x00\x00\x07\xd1", b"\x81\x03"),  # 2001 coils: over the limit of 2000
+        (b"\x41", b"\xc1\x01"),  # unknown function code
     ],
 )
-def test_undecodable_requests_get_an_exception_response(server: ModbusThread, pdu: bytes) -> None:
-    """pymodbus 3.16 answers requests it cannot decode with function 0x80, exception 01.
+def test_out_of_limit_requests_get_the_spec_exception(
+    server: ModbusThread, pdu: bytes, answer: bytes
+) -> None:
+    """The spec (V1.1b3): function code | 0x80; 03 for a quantity over the limit, 01 unknown.
 
-    (A conformant reply would echo the function code with the high bit and 03 for a
-    quantity over the limit; that is pymodbus' decoder, noted in the README.)
+    (pymodbus 3.16's own decoder answered all three with function byte 0x80, exception 01.)
     """
-    reply = ask(server.port, mbap(1, pdu))
-    assert len(reply) == 9
-    assert reply[7] & 0x80  # an exception response
-    assert reply[8] == 0x01
+    assert ask(server.port, mbap(1, pdu)) == mbap(1, answer)
     assert healthy(server.port)
 
 
