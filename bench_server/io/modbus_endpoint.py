@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 from pymodbus.constants import ExcCodes
 from pymodbus.datastore import ModbusServerContext
 from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
+from pymodbus.pdu.register_message import ReadWriteMultipleRegistersRequest
 from pymodbus.server import ModbusTcpServer
 
 from bench_server.core.errors import ConfigError, ListenError
@@ -74,6 +75,19 @@ class _CheckedDecoder(DecodePDU):
             return _Rejected(frame[0], code)
         pdu = super().decode(frame)  # None: a structure the checks let through (08, 2B)
         return pdu if pdu is not None else _Rejected(frame[0], ILLEGAL_VALUE)
+
+
+class _ReadWrite(ReadWriteMultipleRegistersRequest):
+    """FC17 with its read range checked before the write is queued (02: nothing is done)."""
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        ep = context.ep
+        if device_id in (ep.unit_id, 0):
+            at = self.read_address - ep.offset
+            if isinstance(ep.image.read(Table.HOLDING, at, self.read_count), int):
+                ep.exceptions += 1
+                return ExceptionResponse(self.function_code, ExcCodes.ILLEGAL_ADDRESS)
+        return await super().datastore_update(context, device_id)
 
 
 class _Context(ModbusServerContext):
@@ -160,6 +174,7 @@ class ModbusEndpoint:
             _Context(self), address=(host, port), trace_pdu=self._refuse_other_units
         )
         self.server.decoder = _CheckedDecoder(True)  # each connection's framer takes this one
+        self.server.decoder.register(_ReadWrite)
         self._task: Any = None
 
     def _refuse_other_units(self, sending: bool, pdu: ModbusPDU) -> ModbusPDU:
