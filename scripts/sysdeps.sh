@@ -8,6 +8,7 @@ command -v qemu-system-x86_64 >/dev/null 2>&1 || need+=(qemu-system-x86)
 command -v busybox >/dev/null 2>&1 || need+=(busybox-static)
 command -v candump >/dev/null 2>&1 || need+=(can-utils)
 command -v mbpoll >/dev/null 2>&1 || need+=(mbpoll)
+command -v tshark >/dev/null 2>&1 || need+=(tshark)
 [ ${#need[@]} -eq 0 ] && exit 0
 if [ "$(id -u)" -ne 0 ]; then
     echo "sysdeps: not root, not installing ${need[*]}; tests that need them will be skipped"
