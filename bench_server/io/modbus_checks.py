@@ -25,6 +25,9 @@ MAX_WRITE_BITS = 0x07B0  # FC0F: 1968 coils
 MAX_WRITE_WORDS = 0x007B  # FC10: 123 registers
 MAX_RW_WRITE_WORDS = 0x0079  # FC17 write part: 121 registers
 COIL_VALUES = (b"\x00\x00", b"\xff\x00")  # FC05: OFF, ON
+# FC08 sub-functions of the spec (05-09, 13 and 15- are reserved)
+DIAGNOSTICS = frozenset((0x00, 0x01, 0x02, 0x03, 0x04, *range(0x0A, 0x13), 0x14))
+READ_DEVICE_ID = 0x0E  # FC2B's MEI type served (0x0D, CANopen, is not)
 
 
 def _u16(data: bytes, at: int) -> int:
@@ -60,7 +63,7 @@ def _write_coil(data: bytes) -> int | None:
 
 
 def _length(n: int) -> Callable[[bytes], int | None]:
-    """FC06 (address, value) and FC16 (address, AND mask, OR mask): fixed length."""
+    """Check a fixed length: FC06 (address, value), FC16 (address, masks), none (07, 0B...)."""
     return lambda data: None if len(data) == n else ILLEGAL_VALUE
 
 
@@ -78,9 +81,20 @@ def _read_write(data: bytes) -> int | None:
     return None if ok else ILLEGAL_VALUE
 
 
-def _library(data: bytes) -> int | None:
-    """Answered by the library itself (diagnostics, event counter and log, server id, MEI)."""
-    return None
+def _diagnostics(data: bytes) -> int | None:
+    """FC08: sub-function (01 if not one of the spec's), data: any for 00, else one word."""
+    if len(data) < 2:
+        return ILLEGAL_VALUE
+    if _u16(data, 0) not in DIAGNOSTICS:
+        return ILLEGAL_FUNCTION
+    return None if _u16(data, 0) == 0 or len(data) == 4 else ILLEGAL_VALUE
+
+
+def _device_id(data: bytes) -> int | None:
+    """FC2B: MEI type 0x0E (else 01), read device id code 1..4, object id (02: the library)."""
+    if data[:1] != bytes((READ_DEVICE_ID,)):
+        return ILLEGAL_FUNCTION if data else ILLEGAL_VALUE
+    return None if len(data) == 3 and 1 <= data[1] <= 4 else ILLEGAL_VALUE
 
 
 CHECKS: dict[int, Callable[[bytes], int | None]] = {
@@ -94,7 +108,9 @@ CHECKS: dict[int, Callable[[bytes], int | None]] = {
     0x10: _write_multiple(MAX_WRITE_WORDS, lambda n: 2 * n),
     0x16: _length(6),
     0x17: _read_write,
-    **dict.fromkeys((0x07, 0x08, 0x0B, 0x0C, 0x11, 0x2B), _library),
+    0x08: _diagnostics,
+    0x2B: _device_id,
+    **dict.fromkeys((0x07, 0x0B, 0x0C, 0x11), _length(0)),  # no data
 }
 """The function codes served.  Not served (exception 01): file records (0x14, 0x15) and the
 FIFO queue (0x18), which the bench PLC does not have, and every other code."""

@@ -21,12 +21,14 @@ import collections
 import logging
 from typing import TYPE_CHECKING, Any
 
+from pymodbus import ModbusDeviceIdentification
 from pymodbus.constants import ExcCodes
 from pymodbus.datastore import ModbusServerContext
 from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
 from pymodbus.pdu.register_message import ReadWriteMultipleRegistersRequest
 from pymodbus.server import ModbusTcpServer
 
+from bench_server import __version__
 from bench_server.core.errors import ConfigError, ListenError
 from bench_server.core.image import ProcessImage, Table
 from bench_server.io.endpoint import FieldbusKind
@@ -42,6 +44,11 @@ TABLE_OF_FC = {1: Table.COIL, 5: Table.COIL, 15: Table.COIL, 2: Table.DISCRETE_I
                23: Table.HOLDING, 4: Table.INPUT}  # fmt: skip
 EXC = {0x02: ExcCodes.ILLEGAL_ADDRESS, 0x03: ExcCodes.ILLEGAL_VALUE}
 ECHOED_FC = (5, 6)  # single writes: pymodbus builds the answer from a read-back
+IDENTITY = {  # FC2B 0E: the spec's basic objects, mandatory (pymodbus' default has none)
+    "VendorName": "bench-server",
+    "ProductCode": "BENCH-PLC",
+    "MajorMinorRevision": __version__,
+}
 
 
 class _Refused(ModbusPDU):
@@ -63,7 +70,6 @@ class _Rejected(ModbusPDU):
         self.function_code, self.code = function_code, code
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
-        context.ep.exceptions += 1
         return ExceptionResponse(self.function_code, self.code)
 
 
@@ -85,7 +91,6 @@ class _ReadWrite(ReadWriteMultipleRegistersRequest):
         if device_id in (ep.unit_id, 0):
             at = self.read_address - ep.offset
             if isinstance(ep.image.read(Table.HOLDING, at, self.read_count), int):
-                ep.exceptions += 1
                 return ExceptionResponse(self.function_code, ExcCodes.ILLEGAL_ADDRESS)
         return await super().datastore_update(context, device_id)
 
@@ -108,7 +113,6 @@ class _Context(ModbusServerContext):
     ) -> list[int] | list[bool] | ExcCodes:
         ep = self.ep
         if device_id not in (ep.unit_id, 0):
-            ep.exceptions += 1
             return ExcCodes.GATEWAY_NO_RESPONSE
         table = TABLE_OF_FC.get(func_code)
         if table is None:
@@ -119,7 +123,6 @@ class _Context(ModbusServerContext):
         res = ep.image.read(table, address - ep.offset, count)
         ep.reads += 1
         if isinstance(res, int):
-            ep.exceptions += 1
             return EXC[res]
         return [bool(v) for v in res] if table in (Table.COIL, Table.DISCRETE_INPUT) else res
 
@@ -128,17 +131,14 @@ class _Context(ModbusServerContext):
     ) -> ExcCodes | None:
         ep = self.ep
         if device_id not in (ep.unit_id, 0):
-            ep.exceptions += 1
             return ExcCodes.GATEWAY_NO_RESPONSE
         table = TABLE_OF_FC.get(func_code)
         if table is None:
             return ExcCodes.ILLEGAL_FUNCTION
         res = ep.image.check_write(table, address - ep.offset, [int(v) for v in values])
         if isinstance(res, int):
-            ep.exceptions += 1
             return EXC[res]
         if len(ep.inbox) + len(res) > ep.inbox.maxlen:  # type: ignore[operator]
-            ep.exceptions += 1
             return ExcCodes.DEVICE_BUSY
         ep.inbox.extend(res)
         ep.writes += 1
@@ -171,8 +171,9 @@ class ModbusEndpoint:
         self.inbox: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
         self.reads = self.writes = self.exceptions = 0
         self.server = ModbusTcpServer(
-            _Context(self), address=(host, port), trace_pdu=self._refuse_other_units
-        )
+            _Context(self), address=(host, port), trace_pdu=self._refuse_other_units,
+            identity=ModbusDeviceIdentification(info_name=IDENTITY),  # type: ignore[no-untyped-call]
+        )  # fmt: skip
         self.server.decoder = _CheckedDecoder(True)  # each connection's framer takes this one
         self.server.decoder.register(_ReadWrite)
         self._task: Any = None
@@ -180,12 +181,15 @@ class ModbusEndpoint:
     def _refuse_other_units(self, sending: bool, pdu: ModbusPDU) -> ModbusPDU:
         """Received requests for another unit id outside the datastore: answer 0x0B.
 
-        Also those the checks refused: no unit behind a gateway answered them.
+        Also those the checks refused: no unit behind a gateway answered them.  Every
+        exception response sent, whoever built it, is counted here.
         """
+        if sending:
+            self.exceptions += isinstance(pdu, ExceptionResponse)
+            return pdu
         served = pdu.function_code in TABLE_OF_FC and not isinstance(pdu, _Rejected)
-        if sending or pdu.dev_id in (self.unit_id, 0) or served:
-            return pdu  # datastore function codes: refused by the context (counted there)
-        self.exceptions += 1
+        if pdu.dev_id in (self.unit_id, 0) or served:
+            return pdu  # datastore function codes: refused by the context
         return _Refused(pdu)
 
     async def start(self) -> None:

@@ -231,9 +231,41 @@ CASES: dict[str, tuple[bytes, bytes, int]] = {
     "fc18 read FIFO queue": (b"\x18\x00\x00", exc(0x18, 1), 0),
     "fc64 (user-defined)": (b"\x64", exc(0x64, 1), 0),
     "fc7f (last public code)": (b"\x7f", exc(0x7F, 1), 0),
-    # served function codes outside the datastore: their normal responses
+    # served function codes outside the datastore: their normal responses and limits
     "fc07 read exception status": (b"\x07", b"\x07\x00", 0),
+    "fc07 with data": (b"\x07\x00", exc(0x07, 3), 0),
     "fc08 return query data": (b"\x08\x00\x00\x12\x34", b"\x08\x00\x00\x12\x34", 0),
+    "fc08 clear counters": (b"\x08\x00\x0a\x00\x00", b"\x08\x00\x0a\x00\x00", 0),
+    "fc08 sub-function 05 (reserved)": (b"\x08\x00\x05\x00\x00", exc(0x08, 1), 0),
+    "fc08 sub-function 13 (reserved)": (b"\x08\x00\x13\x00\x00", exc(0x08, 1), 0),
+    "fc08 sub-function 15 (reserved)": (b"\x08\x00\x15\x00\x00", exc(0x08, 1), 0),
+    "fc08 no sub-function": (b"\x08\x00", exc(0x08, 3), 0),
+    "fc08 bus message count, 2 words": (b"\x08\x00\x0b\x00\x00\x00\x00", exc(0x08, 3), 0),
+    "fc0b with data": (b"\x0b\x00", exc(0x0B, 3), 0),
+    "fc11 report server id": (
+        b"\x11",
+        b"\x11\x1d" + b"bench-server-BENCH-PLC-0.1.0" + b"\xff",
+        0,
+    ),
+    # FC2B/0E read device identification: the spec's three mandatory basic objects
+    "fc2b basic identification": (
+        b"\x2b\x0e\x01\x00",
+        b"\x2b\x0e\x01\x83\x00\x00\x03"
+        + b"\x00\x0cbench-server"
+        + b"\x01\x09BENCH-PLC"
+        + b"\x02\x050.1.0",
+        0,
+    ),
+    "fc2b vendor name alone": (
+        b"\x2b\x0e\x04\x00",
+        b"\x2b\x0e\x04\x83\x00\x00\x01\x00\x0cbench-server",
+        0,
+    ),
+    "fc2b absent object": (b"\x2b\x0e\x04\x07", exc(0x2B, 2), 0),
+    "fc2b read code 0": (b"\x2b\x0e\x00\x00", exc(0x2B, 3), 0),
+    "fc2b read code 5": (b"\x2b\x0e\x05\x00", exc(0x2B, 3), 0),
+    "fc2b short PDU": (b"\x2b\x0e\x01", exc(0x2B, 3), 0),
+    "fc2b MEI type 0D (CANopen)": (b"\x2b\x0d\x00", exc(0x2B, 1), 0),
 }
 
 
