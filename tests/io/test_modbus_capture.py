@@ -71,7 +71,8 @@ def start_capture(port: int, path: Path) -> subprocess.Popen[str]:
     return proc
 
 
-def client_session(port: int) -> None:
+def client_session(port: int) -> int:
+    """Read and write every table; return the client's port."""
     with ModbusTcpClient("127.0.0.1", port=port) as c:
         assert not c.read_coils(0, count=2000, device_id=UNIT).isError()
         assert not c.read_discrete_inputs(1990, count=10, device_id=UNIT).isError()
@@ -83,6 +84,8 @@ def client_session(port: int) -> None:
         assert not c.write_registers(0, list(range(123)), device_id=UNIT).isError()
         assert c.read_holding_registers(125, count=1, device_id=UNIT).exception_code == 2
         assert c.write_register(125, 1, device_id=UNIT).exception_code == 2
+        assert c.socket is not None
+        return int(c.socket.getsockname()[1])
 
 
 def test_wireshark_dissects_the_session_without_complaint(
@@ -93,7 +96,7 @@ def test_wireshark_dissects_the_session_without_complaint(
     proc = start_capture(port, pcap)
     try:
         wait_until_captured(port, pcap)
-        client_session(port)
+        client = client_session(port)
         for i, (request, answer, _) in enumerate(CASES.values()):
             assert ask(port, mbap(TID0 + i, request)) == mbap(TID0 + i, answer)
         time.sleep(0.5)  # let the last segments reach the capture
@@ -103,7 +106,7 @@ def test_wireshark_dissects_the_session_without_complaint(
     server.ep.drain()
     as_mbtcp = ("-o", f"mbtcp.tcp.port:{port}")  # its port: requests and responses told apart
     # the server's answers and the client's requests (some raw requests are malformed on purpose)
-    ours = f"!(tcp.dstport=={port} && mbtcp.trans_id >= {TID0})"
+    ours = f"(tcp.srcport=={port} || tcp.srcport=={client})"
     for complaint in ("_ws.malformed", "_ws.expert.severity >= warning"):
         assert tshark("-r", str(pcap), *as_mbtcp, "-Y", f"{complaint} && {ours}") == ""
     fields = ("-T", "fields", "-e", "mbtcp.trans_id", "-e", "modbus.func_code")
