@@ -1,14 +1,16 @@
 """Modbus/TCP server (pymodbus, pinned) over a :class:`~bench_server.core.image.ProcessImage`.
 
-pymodbus does the framing, function-code dispatch and protocol limits (unknown function ->
-exception 01, quantities over 125 registers / 2000 bits -> 03); this module supplies the
-datastore.  Reads come from the image the cycle publishes; writes are validated against the
-tag map (02: not a writable tag or a split 32-bit tag; 03: out of range, not applied) and
-queued as ``(name, value)`` for the cycle to apply at its boundary, so the cycle stays the
-single writer.  Addresses are 0-based on the wire; ``one_based`` shifts the configured map
-by one for automation written against 1-based references.  Requests for another unit id get
-exception 0x0B (gateway target failed to respond), whatever the function code: the ones
-pymodbus answers without the datastore (07, 08, 0B, 0C, 11, 18, 2B) are refused on receipt.
+pymodbus does the framing and function-code dispatch; this module supplies the datastore and,
+before pymodbus decodes a request, the spec's checks (:mod:`bench_server.io.modbus_checks`:
+unsupported function -> exception 01, quantity or byte count out of limits or inconsistent ->
+03, both with the request's function code | 0x80).  Reads come from the image the cycle
+publishes; writes are validated against the tag map (02: not a writable tag or a split 32-bit
+tag; 03: out of range, not applied) and queued as ``(name, value)`` for the cycle to apply at
+its boundary, so the cycle stays the single writer.  Addresses are 0-based on the wire;
+``one_based`` shifts the configured map by one for automation written against 1-based
+references.  Requests for another unit id get exception 0x0B (gateway target failed to
+respond), whatever the function code: the ones pymodbus answers without the datastore (07,
+08, 0B, 0C, 11, 2B) and the ones the checks refuse are refused on receipt.
 FC05/FC06 answer with the echo of the request (the spec's normal response) although the
 value reaches the image only at the next cycle boundary.
 """
@@ -19,14 +21,18 @@ import collections
 import logging
 from typing import TYPE_CHECKING, Any
 
+from pymodbus import ModbusDeviceIdentification
 from pymodbus.constants import ExcCodes
 from pymodbus.datastore import ModbusServerContext
-from pymodbus.pdu import ExceptionResponse, ModbusPDU
+from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
+from pymodbus.pdu.register_message import ReadWriteMultipleRegistersRequest
 from pymodbus.server import ModbusTcpServer
 
+from bench_server import __version__
 from bench_server.core.errors import ListenError
 from bench_server.core.image import ProcessImage, Table
 from bench_server.io.endpoint import FieldbusKind, bind_cause, cannot_listen
+from bench_server.io.modbus_checks import ILLEGAL_VALUE, check
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -38,6 +44,11 @@ TABLE_OF_FC = {1: Table.COIL, 5: Table.COIL, 15: Table.COIL, 2: Table.DISCRETE_I
                23: Table.HOLDING, 4: Table.INPUT}  # fmt: skip
 EXC = {0x02: ExcCodes.ILLEGAL_ADDRESS, 0x03: ExcCodes.ILLEGAL_VALUE}
 ECHOED_FC = (5, 6)  # single writes: pymodbus builds the answer from a read-back
+IDENTITY = {  # FC2B 0E: the spec's basic objects, mandatory (pymodbus' default has none)
+    "VendorName": "bench-server",
+    "ProductCode": "BENCH-PLC",
+    "MajorMinorRevision": __version__,
+}
 
 
 class _Refused(ModbusPDU):
@@ -49,6 +60,39 @@ class _Refused(ModbusPDU):
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
         return ExceptionResponse(self.function_code, ExcCodes.GATEWAY_NO_RESPONSE)
+
+
+class _Rejected(ModbusPDU):
+    """A request the spec's checks refuse: answered ``function_code | 0x80, code``."""
+
+    def __init__(self, function_code: int, code: int) -> None:
+        super().__init__()
+        self.function_code, self.code = function_code, code
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        return ExceptionResponse(self.function_code, self.code)
+
+
+class _CheckedDecoder(DecodePDU):
+    """pymodbus' request decoder behind the spec's checks (it sees only what they pass)."""
+
+    def decode(self, frame: bytes) -> ModbusPDU | None:
+        if (code := check(frame)) is not None:
+            return _Rejected(frame[0], code)
+        pdu = super().decode(frame)  # None: a structure the checks let through (08, 2B)
+        return pdu if pdu is not None else _Rejected(frame[0], ILLEGAL_VALUE)
+
+
+class _ReadWrite(ReadWriteMultipleRegistersRequest):
+    """FC17 with its read range checked before the write is queued (02: nothing is done)."""
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        ep = context.ep
+        if device_id in (ep.unit_id, 0):
+            at = self.read_address - ep.offset
+            if isinstance(ep.image.read(Table.HOLDING, at, self.read_count), int):
+                return ExceptionResponse(self.function_code, ExcCodes.ILLEGAL_ADDRESS)
+        return await super().datastore_update(context, device_id)
 
 
 class _Context(ModbusServerContext):
@@ -69,7 +113,6 @@ class _Context(ModbusServerContext):
     ) -> list[int] | list[bool] | ExcCodes:
         ep = self.ep
         if device_id not in (ep.unit_id, 0):
-            ep.exceptions += 1
             return ExcCodes.GATEWAY_NO_RESPONSE
         table = TABLE_OF_FC.get(func_code)
         if table is None:
@@ -80,7 +123,6 @@ class _Context(ModbusServerContext):
         res = ep.image.read(table, address - ep.offset, count)
         ep.reads += 1
         if isinstance(res, int):
-            ep.exceptions += 1
             return EXC[res]
         return [bool(v) for v in res] if table in (Table.COIL, Table.DISCRETE_INPUT) else res
 
@@ -89,17 +131,14 @@ class _Context(ModbusServerContext):
     ) -> ExcCodes | None:
         ep = self.ep
         if device_id not in (ep.unit_id, 0):
-            ep.exceptions += 1
             return ExcCodes.GATEWAY_NO_RESPONSE
         table = TABLE_OF_FC.get(func_code)
         if table is None:
             return ExcCodes.ILLEGAL_FUNCTION
         res = ep.image.check_write(table, address - ep.offset, [int(v) for v in values])
         if isinstance(res, int):
-            ep.exceptions += 1
             return EXC[res]
         if len(ep.inbox) + len(res) > ep.inbox.maxlen:  # type: ignore[operator]
-            ep.exceptions += 1
             return ExcCodes.DEVICE_BUSY
         ep.inbox.extend(res)
         ep.writes += 1
@@ -132,15 +171,25 @@ class ModbusEndpoint:
         self.inbox: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
         self.reads = self.writes = self.exceptions = 0
         self.server = ModbusTcpServer(
-            _Context(self), address=(host, port), trace_pdu=self._refuse_other_units
-        )
+            _Context(self), address=(host, port), trace_pdu=self._refuse_other_units,
+            identity=ModbusDeviceIdentification(info_name=IDENTITY),  # type: ignore[no-untyped-call]
+        )  # fmt: skip
+        self.server.decoder = _CheckedDecoder(True)  # each connection's framer takes this one
+        self.server.decoder.register(_ReadWrite)
         self._task: Any = None
 
     def _refuse_other_units(self, sending: bool, pdu: ModbusPDU) -> ModbusPDU:
-        """Received requests for another unit id outside the datastore: answer 0x0B."""
-        if sending or pdu.dev_id in (self.unit_id, 0) or pdu.function_code in TABLE_OF_FC:
-            return pdu  # datastore function codes: refused by the context (counted there)
-        self.exceptions += 1
+        """Received requests for another unit id outside the datastore: answer 0x0B.
+
+        Also those the checks refused: no unit behind a gateway answered them.  Every
+        exception response sent, whoever built it, is counted here.
+        """
+        if sending:
+            self.exceptions += isinstance(pdu, ExceptionResponse)
+            return pdu
+        served = pdu.function_code in TABLE_OF_FC and not isinstance(pdu, _Rejected)
+        if pdu.dev_id in (self.unit_id, 0) or served:
+            return pdu  # datastore function codes: refused by the context
         return _Refused(pdu)
 
     async def start(self) -> None:
