@@ -1,4 +1,7 @@
-"""A Modbus/TCP session on loopback, captured and dissected by Wireshark's tshark.
+"""Modbus/TCP sessions on loopback, captured and dissected by Wireshark's tshark.
+
+Two sessions: the reference automation against ``bench-server run`` (a real session), and
+the conformance cases below.
 
 A pymodbus client reads and writes every table, then the raw frames of the conformance cases
 (every limit, map end and unsupported code) go to the same endpoint.  Wireshark's Modbus/TCP
@@ -122,3 +125,43 @@ def test_wireshark_dissects_the_session_without_complaint(
     }
     assert expected <= seen  # and two from the client: 02 for FC03 and FC06 beyond the map
     assert {(fc, code) for _, fc, code, _ in seen - expected} == {(3, 2), (6, 2)}
+
+
+def test_the_reference_automation_s_session_dissects_without_complaint(tmp_path: Path) -> None:
+    """``bench-server run`` and the reference automation (init and speed sensors) on loopback."""
+    import json
+    import sys
+
+    from tests.automation.test_eol_smoke import PLAN, Server
+
+    srv = Server(tmp_path)
+    pcap = tmp_path / "automation.pcapng"
+    try:
+        port = srv.modbus_port
+        proc = start_capture(port, pcap)
+        try:
+            wait_until_captured(port, pcap)
+            run = subprocess.run(
+                [sys.executable, "-m", "automation", "run", str(PLAN), "--only",
+                 "init,speed_sensors", "--modbus-port", str(port), "--can-port",
+                 str(srv.can_port), "--json", str(tmp_path / "run.json")],
+                capture_output=True, text=True, timeout=300, check=False,
+            )  # fmt: skip
+            time.sleep(0.5)  # let the last segments reach the capture
+        finally:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(20)
+    finally:
+        srv.proc.send_signal(signal.SIGINT)
+        srv.proc.communicate(timeout=60)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert json.loads((tmp_path / "run.json").read_text())["passed"] is True
+    as_mbtcp = ("-o", f"mbtcp.tcp.port:{port}")
+    for complaint in ("_ws.malformed", "_ws.expert.severity >= warning"):
+        assert tshark("-r", str(pcap), *as_mbtcp, "-Y", f"{complaint} && mbtcp") == ""
+    answers = tshark("-r", str(pcap), *as_mbtcp, "-Y", f"modbus && tcp.srcport=={port}",
+                     "-T", "fields", "-e", "modbus.func_code")  # fmt: skip
+    codes = [int(v, 0) for v in answers.split()]
+    assert len(codes) >= 20  # the automation's polling: a real session, not a handful
+    assert {3, 4, 5} <= set(codes)  # registers read, coils written: answered, not refused
+    assert not [c for c in codes if c & 0x80]  # the good unit's session: no exception
