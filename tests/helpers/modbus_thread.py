@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import socket
+import struct
 import threading
 from typing import TYPE_CHECKING
 
@@ -50,3 +52,16 @@ class ModbusThread:
         asyncio.run_coroutine_threadsafe(self.ep.close(), self.loop).result(10)
         self.loop.call_soon_threadsafe(self.loop.stop)
         self.thread.join(10)
+
+
+def ask(port: int, frame: bytes) -> bytes:
+    """Send one raw Modbus/TCP frame; return the whole answer (its MBAP length ends it)."""
+    with socket.create_connection(("127.0.0.1", port), timeout=5.0) as s:
+        s.sendall(frame)
+        data = b""
+        while len(data) < 6 or len(data) < 6 + struct.unpack(">H", data[4:6])[0]:
+            chunk = s.recv(4096)
+            if not chunk:
+                break
+            data += chunk
+        return data

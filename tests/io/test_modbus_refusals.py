@@ -10,14 +10,13 @@ echoing transaction id, protocol 0 and unit id.
 
 from __future__ import annotations
 
-import socket
 import struct
 from typing import TYPE_CHECKING
 
 import pytest
 
 from bench_server.core.image import DType, Table, Tag
-from tests.helpers.modbus_thread import ModbusThread
+from tests.helpers.modbus_thread import ModbusThread, ask
 
 if TYPE_CHECKING:
     from bench_server.io.modbus_endpoint import ModbusEndpoint
@@ -53,19 +52,6 @@ def ep(server: ModbusThread) -> ModbusEndpoint:
 
 def mbap(tid: int, unit: int, pdu: bytes) -> bytes:
     return struct.pack(">HHHB", tid, 0, len(pdu) + 1, unit) + pdu
-
-
-def ask(port: int, frame: bytes) -> bytes:
-    """Send one frame; return the whole answer (its MBAP length says when it is complete)."""
-    with socket.create_connection(("127.0.0.1", port), timeout=5.0) as s:
-        s.sendall(frame)
-        data = b""
-        while len(data) < 6 or len(data) < 6 + struct.unpack(">H", data[4:6])[0]:
-            chunk = s.recv(512)
-            if not chunk:
-                break
-            data += chunk
-        return data
 
 
 def exception(fc: int, code: int) -> bytes:
