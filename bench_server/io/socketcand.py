@@ -41,6 +41,10 @@ class BridgeCounters:
     bad_commands: int = 0
 
 
+#: time between the answer to ``< rawmode >`` and the first frame to that client
+RAW_DELAY_S = 0.05
+
+
 class _Client:
     def __init__(self, writer: asyncio.StreamWriter) -> None:
         self.writer = writer
@@ -114,7 +118,9 @@ class SocketcandServer:
                 return f"< error unknown bus {' '.join(words[1:])} >".encode()
             return b"< ok >"
         if words[0] == "rawmode":
-            c.raw = True
+            # frames follow a moment after the answer: a client that reads the answer with one
+            # recv (python-can's socketcand interface) must not find frames glued to it
+            asyncio.get_running_loop().call_later(RAW_DELAY_S, setattr, c, "raw", True)
             return b"< ok >"
         if words[0] == "send":
             try:

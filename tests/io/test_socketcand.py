@@ -98,3 +98,56 @@ def test_malformed_commands_get_errors_and_the_connection_stays(tmp_path: Path) 
         server.terminate()
         server.wait(30)
     assert server.returncode == 0
+
+
+def test_no_frame_is_glued_to_the_rawmode_answer() -> None:
+    """python-can's client reads the answer to ``< rawmode >`` with one recv and wants exactly
+    ``< ok >``: with frames flooding the bus, none may arrive with it."""
+    import asyncio
+    import threading
+    import uuid
+
+    import can
+
+    from bench_server.io.socketcand import RAW_DELAY_S, SocketcandServer
+
+    channel = f"glue-{uuid.uuid4().hex}"
+    stop = threading.Event()
+
+    def flood() -> None:
+        bus = can.Bus(interface="virtual", channel=channel)
+        try:
+            while not stop.is_set():
+                bus.send(can.Message(arbitration_id=0x181, data=b"\x01" * 8, is_extended_id=False))
+                time.sleep(0.0002)
+        finally:
+            bus.shutdown()
+
+    def client(port: int) -> tuple[bytes, bytes]:
+        with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+            assert s.recv(64) == b"< hi >"
+            s.sendall(b"< open " + channel.encode() + b" >")
+            assert s.recv(64) == b"< ok >"
+            s.sendall(b"< rawmode >")
+            time.sleep(RAW_DELAY_S / 2)  # a client slow to read, but within the delay
+            answer = s.recv(256)
+            time.sleep(0.3)
+            return answer, s.recv(65536)
+
+    async def scenario() -> tuple[bytes, bytes]:
+        bridge = SocketcandServer("virtual", channel, "127.0.0.1", 0)
+        await bridge.start()
+        try:
+            return await asyncio.to_thread(client, bridge.port)
+        finally:
+            await bridge.close()
+
+    sender = threading.Thread(target=flood, daemon=True)
+    sender.start()
+    try:
+        answer, later = asyncio.run(scenario())
+    finally:
+        stop.set()
+        sender.join(5)
+    assert answer == b"< ok >"
+    assert later.startswith(b"< frame 181 ")  # and then the frames flow
