@@ -6,13 +6,13 @@ import asyncio
 import socket
 import struct
 import threading
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from bench_server.core.image import ProcessImage
 from bench_server.io.modbus_endpoint import ModbusEndpoint
 
 if TYPE_CHECKING:
-    from collections.abc import Mapping, Sequence
+    from collections.abc import Iterator, Mapping, Sequence
 
     from bench_server.core.image import Tag
 
@@ -65,3 +65,24 @@ def ask(port: int, frame: bytes) -> bytes:
                 break
             data += chunk
         return data
+
+
+def fixtures(tags: Sequence[Tag], values: Mapping[str, float], unit_id: int) -> tuple[Any, Any]:
+    """Pytest fixtures ``server`` (one endpoint thread per module) and ``ep`` (its inbox empty).
+
+    In a test module: ``server, ep = fixtures(TAGS, VALUES, UNIT)``.
+    """
+    import pytest
+
+    @pytest.fixture(scope="module")
+    def server() -> Iterator[ModbusThread]:
+        srv = ModbusThread(tags, values, unit_id=unit_id)
+        yield srv
+        srv.stop()
+
+    @pytest.fixture
+    def ep(server: ModbusThread) -> ModbusEndpoint:
+        server.ep.drain()
+        return server.ep
+
+    return server, ep

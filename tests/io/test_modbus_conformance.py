@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 from bench_server.core.image import DType, Table, Tag
-from tests.helpers.modbus_thread import ModbusThread, ask
+from tests.helpers.modbus_thread import ask, fixtures
 
 if TYPE_CHECKING:
     from bench_server.io.modbus_endpoint import ModbusEndpoint
@@ -41,17 +41,7 @@ VALUES = {
 }
 
 
-@pytest.fixture(scope="module")
-def server():
-    srv = ModbusThread(TAGS, VALUES, unit_id=UNIT)
-    yield srv
-    srv.stop()
-
-
-@pytest.fixture
-def ep(server: ModbusThread) -> ModbusEndpoint:
-    server.ep.drain()
-    return server.ep
+server, ep = fixtures(TAGS, VALUES, UNIT)
 
 
 def mbap(tid: int, pdu: bytes, unit: int = UNIT) -> bytes:

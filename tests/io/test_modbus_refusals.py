@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 from bench_server.core.image import DType, Table, Tag
-from tests.helpers.modbus_thread import ModbusThread, ask
+from tests.helpers.modbus_thread import ask, fixtures
 
 if TYPE_CHECKING:
     from bench_server.io.modbus_endpoint import ModbusEndpoint
@@ -37,17 +37,7 @@ TAGS = [
 IMAGE = {"drives": 0, "ro_coil": 1, "ready": 1, "sp": 0x0102, "ro_reg": 0xBEEF, "w": 0x1234}
 
 
-@pytest.fixture(scope="module")
-def server():
-    srv = ModbusThread(TAGS, IMAGE, unit_id=UNIT)
-    yield srv
-    srv.stop()
-
-
-@pytest.fixture
-def ep(server: ModbusThread) -> ModbusEndpoint:
-    server.ep.drain()
-    return server.ep
+server, ep = fixtures(TAGS, IMAGE, UNIT)
 
 
 def mbap(tid: int, unit: int, pdu: bytes) -> bytes:
