@@ -71,10 +71,13 @@ def _cmd_actuator(args: argparse.Namespace) -> int:
 
 
 def _cmd_ratios(args: argparse.Namespace) -> int:
+    from bench_server.config.plant import load_bench_params
+    from bench_server.config.sensors import sensing_params
     from bench_server.experiments import figures, ratios
 
-    params = plant_params(args)
-    result, traces = ratios.run(params)
+    cfg = load_config(args.config)
+    params = load_bench_params(cfg, args.config)
+    result, traces = ratios.run(params, sensing=sensing_params(cfg, force=args.sensors))
     design = {g: v["design"] for g, v in result["gears"].items()}
     with_figures(
         args, result, lambda out: figures.ratios_figure(traces, design, params.cycle_s, out)
@@ -132,6 +135,11 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
 
     ra = exp_sub.add_parser("ratios", help="Table 2: static and dynamic ratio per gear")
     common(ra)
+    ra.add_argument(
+        "--sensors",
+        action="store_true",
+        help="also read the runs through the [sensors] sensors and encoders (even if disabled)",
+    )
     ra.set_defaults(func=_cmd_ratios)
     ov = exp_sub.add_parser("overlap-shift", help="overlapping upshift, sleep-time study (Sec. 3)")
     common(ov)

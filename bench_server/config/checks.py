@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from bench_server.config.sensors import sensors_problems
 from bench_server.plant.poles import euler_check, k_pi_min, kpki_poles
 
 if TYPE_CHECKING:
@@ -136,4 +137,4 @@ def _friction_problems(cfg: BenchConfig) -> list[Problem]:
 def physics_errors(cfg: BenchConfig) -> list[Problem]:
     """Return every physically impossible or numerically unsound setting of ``cfg``."""
     acts = [(f"actuator.{f}", r) for f, r in actuator_problems(cfg.actuator, cfg.solver.step_s)]
-    return acts + _friction_problems(cfg)
+    return acts + _friction_problems(cfg) + sensors_problems(cfg)

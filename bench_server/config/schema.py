@@ -14,6 +14,7 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
+from bench_server.config.sensors import SensorsConfig
 from bench_server.config.server import (
     CanConfig,
     ControlConfig,
@@ -212,6 +213,7 @@ class BenchConfig(_Model):
     opcua: OpcUaConfig = Field(OpcUaConfig(), description="OPC UA server of the PLC")
     uut: UutConfig = Field(UutConfig(), description="unit under test: defects")
     record: RecordConfig = Field(RecordConfig(), description="recording of a run")
+    sensors: SensorsConfig = Field(SensorsConfig(), description="speed sensors and encoders")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

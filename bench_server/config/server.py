@@ -303,10 +303,10 @@ class DefectConfig(_Model):
 
     kind: Literal[
         "wrong_return_spring", "weak_clutch", "slow_fill", "leaking_actuator",
-        "speed_sensor_dropout",
+        "speed_sensor_dropout", "sensor_missing_tooth", "sensor_wrong_teeth",
     ] = Field(description="what is wrong with the unit")  # fmt: skip
     element: str = Field(
-        description="shift element (e.g. K81); for speed_sensor_dropout: input, output or "
+        description="shift element (e.g. K81); for the speed sensor defects: input, output or "
         "intermediate"
     )
     factor: float | None = Field(

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bench_server.config.plc import load_tag_map
+from bench_server.config.sensors import sensing_params
 from bench_server.core.errors import ConfigError
 from bench_server.core.image import LIMITS, DType, ProcessImage, Tag
 from bench_server.core.signals import Catalog, Signal, unit_of
@@ -20,7 +21,7 @@ from bench_server.ecu.tcu import TcuParams
 from bench_server.ecu.uds.server import UdsParams
 from bench_server.io.can_e2e import E2ESettings
 from bench_server.io.can_matrix import CanMatrix, MatrixError
-from bench_server.plant.defects import Defect
+from bench_server.plant.defects import WHEEL_KINDS, Defect
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, PlcInputs, PlcParams
 from bench_server.station.parts import StartState, StationParts, plant_value_names
 
@@ -133,6 +134,10 @@ def check_defects(cfg: BenchConfig, params: BenchParams) -> list[Defect]:
     """
     out = []
     for i, d in enumerate(cfg.uut.defects):
+        if d.kind in WHEEL_KINDS and not cfg.sensors.enabled:
+            raise ConfigError(
+                "configuration", f"uut.defects.{i}", f"{d.kind} needs [sensors] enabled = true"
+            )
         try:
             out.append(Defect(d.kind, d.element, d.factor).checked(params.train.element_names))
         except ValueError as err:
@@ -253,4 +258,5 @@ def station_parts(
         matrix=matrix,
         image=img if image else None,
         defects=tuple(check_defects(cfg, params)),
+        sensing=sensing_params(cfg),
     )

@@ -14,8 +14,16 @@ slow_fill                2.0        t_gap scales by ``factor`` (a slow fill of t
 leaking_actuator         0.75       the valve's target pressures scale by ``factor``: the
                                     actuator never reaches the commanded p_set
 speed_sensor_dropout     --         the named sensor (``input``, ``output``, ``intermediate``)
-                                    reads 0 for the TCU and the PLC; the plant is unchanged
+                                    reads 0 for the TCU; with ``[sensors]`` on it gives no
+                                    edges (the TCU reads 0 after two sample periods)
+sensor_missing_tooth     1          (``[sensors]`` on) the named sensor's wheel lacks
+                                    ``factor`` consecutive teeth once per revolution
+sensor_wrong_teeth       1.1        (``[sensors]`` on) the wheel has ``factor`` times the
+                                    teeth the TCU computes with (z_real = round(factor z_cfg)):
+                                    the TCU reads ``z_real / z_cfg`` times the speed
 =======================  =========  =========================================================
+
+Sensor defects leave the plant unchanged.
 """
 
 from __future__ import annotations
@@ -39,8 +47,14 @@ KINDS: dict[str, float | None] = {
     "slow_fill": 2.0,
     "leaking_actuator": 0.75,
     "speed_sensor_dropout": None,
+    "sensor_missing_tooth": 1.0,
+    "sensor_wrong_teeth": 1.1,
 }
 SENSORS = ("input", "output", "intermediate")
+#: the defects of a speed sensor (the plant is unchanged; ``element`` names the sensor)
+SENSOR_KINDS = ("speed_sensor_dropout", "sensor_missing_tooth", "sensor_wrong_teeth")
+#: the sensor defects that need ``[sensors] enabled = true`` (pulse wheels to act on)
+WHEEL_KINDS = ("sensor_missing_tooth", "sensor_wrong_teeth")
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,15 +77,8 @@ class Defect:
         """
         if self.kind not in KINDS:
             raise BenchValueError(f"unknown defect {self.kind!r}; defects: {', '.join(KINDS)}")
-        if self.kind == "speed_sensor_dropout":
-            if self.element not in SENSORS:
-                raise BenchValueError(
-                    f"speed_sensor_dropout needs a sensor ({', '.join(SENSORS)}), "
-                    f"got {self.element!r}"
-                )
-            if self.factor is not None:
-                raise BenchValueError("speed_sensor_dropout takes no factor")
-            return self
+        if self.kind in SENSOR_KINDS:
+            return self._sensor_checked()
         if self.element not in element_names:
             raise BenchValueError(
                 f"{self.kind} needs a shift element ({', '.join(element_names)}), "
@@ -82,6 +89,23 @@ class Defect:
         if not 0.0 < factor <= 10.0:
             raise BenchValueError(f"{self.kind} factor must be in (0, 10], got {factor:g}")
         return replace(self, factor=factor)
+
+    def _sensor_checked(self) -> Defect:
+        if self.element not in SENSORS:
+            raise BenchValueError(
+                f"{self.kind} needs a sensor ({', '.join(SENSORS)}), got {self.element!r}"
+            )
+        if self.kind == "speed_sensor_dropout":
+            if self.factor is not None:
+                raise BenchValueError("speed_sensor_dropout takes no factor")
+            return self
+        f = KINDS[self.kind] if self.factor is None else self.factor
+        assert f is not None
+        if self.kind == "sensor_missing_tooth" and not (f >= 1.0 and f == round(f)):
+            raise BenchValueError(f"sensor_missing_tooth factor is a tooth count >= 1, got {f:g}")
+        if not 0.0 < f <= 10.0:
+            raise BenchValueError(f"{self.kind} factor must be in (0, 10], got {f:g}")
+        return replace(self, factor=f)
 
 
 def _element(d: Defect, names: Sequence[str]) -> int:
@@ -116,7 +140,7 @@ def _with(e: ShiftElementParams, d: Defect) -> ShiftElementParams:
 
 
 def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
-    """Return the bench parameters of a unit with ``defects`` (sensor dropouts are not).
+    """Return the bench parameters of a unit with ``defects`` (sensor defects are not).
 
     :raises BenchValueError: for an unknown kind, element or sensor, or a bad factor.
     """
@@ -124,7 +148,7 @@ def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
     elements = list(params.elements)
     for d in defects:
         d = d.checked(names)
-        if d.kind == "speed_sensor_dropout":
+        if d.kind in SENSOR_KINDS:
             continue
         k = _element(d, names)
         elements[k] = _with(elements[k], d)

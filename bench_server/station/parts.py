@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from bench_server.ecu.uds.server import UdsParams
     from bench_server.plant.bench import BenchParams
     from bench_server.plant.defects import Defect
+    from bench_server.plant.sensors import SensingParams
     from bench_server.plc.program import PlcParams
 
 
@@ -97,3 +98,4 @@ class StationParts:
     matrix: Matrix | None = None
     image: ProcessImage | None = None
     defects: tuple[Defect, ...] = ()
+    sensing: SensingParams | None = None

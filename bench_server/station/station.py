@@ -40,10 +40,12 @@ from bench_server.core.errors import PlantDivergedError
 from bench_server.core.signals import InvalidValueError, UnknownSignalError
 from bench_server.ecu.tcu import Tcu, TcuCommand
 from bench_server.ecu.uds.server import UdsServer
-from bench_server.plant.defects import Defect
+from bench_server.plant.defects import SENSOR_KINDS, WHEEL_KINDS, Defect
 from bench_server.plant.defects import apply as apply_defects
 from bench_server.plant.ports import PlantInputs, PlantOutputs
+from bench_server.plant.sensors import Sensing
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, Fault, Mode, Plc, PlcInputs
+from bench_server.station import speeds
 from bench_server.station.parts import PLC_ALIASES, plant_value_names
 from bench_server.station.requests import InjectFault, Pause, Request, Reset, Resume, SetParam
 
@@ -100,6 +102,7 @@ class Station:
         )
         self.plant.reset(st.gear, st.output_speed_rad_s, st.hold_pressure_bar)
         self._good = p
+        self.sensing = Sensing(parts.sensing, p.cycle_s) if parts.sensing is not None else None
         self.set_defects(list(parts.defects))
         if self.image is not None:
             self._bind_image(self.image)
@@ -131,6 +134,8 @@ class Station:
             speed.check(req.output_speed_rad_s, "output_speed_rad_s")
             pressures = self.gear_pressures(req.gear)
             self.plant.reset(req.gear, req.output_speed_rad_s, self.start.hold_pressure_bar)
+            if self.sensing is not None:
+                self.sensing.restart()
             self._set_command(pressures)
             self.plc_in.output_speed_set_rad_s = req.output_speed_rad_s
             self.plc.speed_sp = req.output_speed_rad_s if self.plc.drives_on else 0.0
@@ -210,13 +215,17 @@ class Station:
         """
         checked = [d.checked(self._names) for d in defects]
         params = apply_defects(self._good, checked)
-        element_defects = any(d.kind != "speed_sensor_dropout" for d in checked)
+        element_defects = any(d.kind not in SENSOR_KINDS for d in checked)
+        if self.sensing is None and any(d.kind in WHEEL_KINDS for d in checked):
+            raise InvalidValueError("sensor_missing_tooth and sensor_wrong_teeth need [sensors] on")
         if hasattr(self.plant, "set_params"):
             self.plant.set_params(params)
         elif element_defects:
             raise InvalidValueError("this plant cannot take element defects")
         self.defects = checked
         self._dropout = frozenset(d.element for d in checked if d.kind == "speed_sensor_dropout")
+        if self.sensing is not None:
+            self.sensing.set_defects(checked)
 
     # -- out-ports -----------------------------------------------------------------------
     def tx_due(self) -> list[tuple[int, bytes]]:
@@ -253,7 +262,7 @@ class Station:
             "plc": {
                 "mode": self.plc.mode.name,
                 "fault": self.plc.fault.name,
-                "status_word": self.plc.status_word(self.plc_in, out),
+                "status_word": self.plc.status_word(self.plc_in, self._plc_view(out)),
                 "oil_temperature_c": self.plc.oil_c,
                 "heartbeat_watched": self.plc.watching,
                 "commands": vars(self.plc_in).copy(),
@@ -300,7 +309,7 @@ class Station:
                     bool(values.get("pump_enable", 1.0)),
                     int(values.get("eol_mode", 1.0)),
                 )
-        po = self.plc.scan(t, self.plc_in, self.last)
+        po = self.plc.scan(t, self.plc_in, self._plc_view(self.last))
         valves, pump = self.tcu.step(t, command, tcu_view)
         self.inputs = PlantInputs(
             valves,
@@ -317,6 +326,10 @@ class Station:
         """
         if not (math.isfinite(out.w_in_rad_s) and math.isfinite(out.w_out_rad_s)):
             raise PlantDivergedError(f"plant state not finite in cycle {k}")
+        if self.sensing is not None:
+            w_in, w_out = out.w_in_rad_s, out.w_out_rad_s
+            w = (w_in, w_out, out.shaft_speeds_rad_s[self._w_int], w_in, w_out)
+            self.sensing.update(w, self.t_s + self.params.cycle_s)
         self.last = out
 
     def finish(self) -> None:
@@ -342,26 +355,24 @@ class Station:
 
     def _tcu_view(self, out: PlantOutputs | None) -> PlantOutputs | None:
         """Return what the transmission's own speed sensors tell the TCU (dropouts read 0)."""
-        if out is None or not self._dropout:
+        if out is None:
             return out
-        d, tr = self._dropout, self.params.train
-        speeds = list(out.shaft_speeds_rad_s)
-        if "input" in d:
-            speeds[tr.i_in] = 0.0
-        if "output" in d:
-            speeds[tr.i_out] = 0.0
-        if "intermediate" in d:
-            speeds[self._w_int] = 0.0
-        return replace(
-            out,
-            shaft_speeds_rad_s=tuple(speeds),
-            w_in_rad_s=0.0 if "input" in d else out.w_in_rad_s,
-            w_out_rad_s=0.0 if "output" in d else out.w_out_rad_s,
-        )
+        if self.sensing is not None:
+            w_in, w_out, w_i = self.sensing.values[:3]
+            return speeds.with_speeds(out, self.params.train, self._w_int, w_in, w_out, w_i)
+        if not self._dropout:
+            return out
+        return speeds.dropout_view(out, self.params.train, self._w_int, self._dropout)
+
+    def _plc_view(self, out: PlantOutputs | None) -> PlantOutputs | None:
+        """Return what the PLC reads: the dyno encoders' speeds with ``[sensors]`` on."""
+        if out is None or self.sensing is None:
+            return out
+        return speeds.encoder_view(out, *self.sensing.values[3:])
 
     def _image_values_now(self) -> list[float]:
         """Return the process image's values (asked lazily by the first read after a cycle)."""
-        vals = self.plc.values(self.plc_in, self.last)
+        vals = self.plc.values(self.plc_in, self._plc_view(self.last))
         res = [vals[n] for n in self._image_values]
         res += [float(getattr(self.plc_in, n)) for n in self._image_inputs]
         out = self.last

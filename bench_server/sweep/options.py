@@ -52,10 +52,11 @@ def variants(
 
     :raises OptionError: for ``--param``.
     """
-    from bench_server.plant.defects import KINDS
+    from bench_server.plant.defects import KINDS, SENSOR_KINDS
 
     limits = {k: (lo, hi) for k, (_d, lo, hi) in overlap.PARAMS.items()}
-    limits |= overlap.defect_params(KINDS, params.train.element_names)
+    element_kinds = {k: f for k, f in KINDS.items() if k not in SENSOR_KINDS}
+    limits |= overlap.defect_params(element_kinds, params.train.element_names)
     try:
         varied, grid = parse_grid(specs, limits, overlap.ALIASES)
     except GridError as err:

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from bench_server.plant.defects import KINDS, Defect, apply
+from bench_server.plant.defects import KINDS, SENSOR_KINDS, Defect, apply
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs
 
@@ -22,7 +22,7 @@ def test_each_defect_changes_only_its_element(bench_params: BenchParams) -> None
     k = bench_params.train.element_names.index(EL)
     good = bench_params.elements[k]
     for kind in KINDS:
-        if kind == "speed_sensor_dropout":
+        if kind in SENSOR_KINDS:  # the sensors' defects leave the plant as it is
             assert apply(bench_params, [Defect(kind, "input")]) == bench_params
             continue
         bad = apply(bench_params, [Defect(kind, EL)])
