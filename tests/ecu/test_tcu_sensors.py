@@ -20,7 +20,7 @@ from bench_server.core.signals import InvalidValueError
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.models.sensor import initial_state, speed_sensor
 from bench_server.station import Station
-from bench_server.station.requests import InjectFault
+from bench_server.station.requests import InjectFault, Reset
 
 if TYPE_CHECKING:
     from bench_server.config.schema import BenchConfig
@@ -122,3 +122,14 @@ def test_wheel_defects_need_sensors_on(bench_params: BenchParams) -> None:
         station_parts(cfg, bench_params, FastBench(bench_params))
     assert info.value.field == "uut.defects.0"
     assert "needs [sensors] enabled = true" in info.value.reason
+
+
+def test_a_reset_starts_the_sensors_steady_at_the_new_speeds(bench_params: BenchParams) -> None:
+    st = station(load_config(overrides=ON), bench_params)
+    run(st, 100)
+    st.apply(Reset(gear="5", output_speed_rad_s=200.0))
+    speeds = run(st, 3)
+    status = st.tcu.status(st._w_int, 1)
+    # no ramp from the old reading: the sensors restart as if long at the new speeds
+    assert status["w_out_rpm"] == pytest.approx(speeds[-2][1] * RPM, rel=1e-3)
+    assert status["w_in_rpm"] == pytest.approx(1.2106 * 200.0 * RPM, rel=1e-3)
