@@ -54,6 +54,10 @@ def test_each_defect_changes_only_its_element(bench_params: BenchParams) -> None
         (Defect("weak_clutch", EL, 0.0), r"factor must be in \(0, 10\]"),
         (Defect("speed_sensor_dropout", "turbine"), "needs a sensor"),
         (Defect("speed_sensor_dropout", "input", 0.5), "takes no factor"),
+        (Defect("sensor_wrong_teeth", EL), "needs a sensor"),
+        (Defect("sensor_wrong_teeth", "input", 11.0), r"factor must be in \(0, 10\]"),
+        (Defect("sensor_missing_tooth", "output", 1.5), "a tooth count >= 1"),
+        (Defect("sensor_missing_tooth", "output", 0.0), "a tooth count >= 1"),
     ],
 )
 def test_bad_defects_are_refused(bench_params: BenchParams, defect: Defect, reason: str) -> None:
