@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from bench_server.config.park_lock import park_lock_problems
 from bench_server.plant.poles import euler_check, k_pi_min, kpki_poles
 
 if TYPE_CHECKING:
@@ -136,4 +137,6 @@ def _friction_problems(cfg: BenchConfig) -> list[Problem]:
 def physics_errors(cfg: BenchConfig) -> list[Problem]:
     """Return every physically impossible or numerically unsound setting of ``cfg``."""
     acts = [(f"actuator.{f}", r) for f, r in actuator_problems(cfg.actuator, cfg.solver.step_s)]
-    return acts + _friction_problems(cfg)
+    h, j_out = cfg.solver.step_s, cfg.dynos.output.inertia_kg_m2
+    park = [(f"park_lock.{f}", r) for f, r in park_lock_problems(cfg.park_lock, h, j_out)]
+    return acts + _friction_problems(cfg) + park

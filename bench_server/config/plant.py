@@ -29,6 +29,7 @@ from bench_server.plant.gearset import (
     PlanetarySet,
 )
 from bench_server.plant.lookup import LookupTable
+from bench_server.plant.park_lock import ParkLockParams
 from bench_server.plant.poles import euler_check
 from bench_server.plant.shift_element import ShiftElementParams
 
@@ -153,4 +154,5 @@ def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -
         ),
         h_s=h,
         cycle_s=cfg.plant.cycle_s,
+        park=ParkLockParams(**cfg.park_lock.model_dump()),
     )

@@ -14,6 +14,7 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
+from bench_server.config.park_lock import ParkLockConfig
 from bench_server.config.server import (
     CanConfig,
     ControlConfig,
@@ -219,3 +220,4 @@ class BenchConfig(_Model):
     friction_benchmark: FrictionBenchmarkConfig = Field(
         FrictionBenchmarkConfig(), description="mass-spring friction experiment"
     )
+    park_lock: ParkLockConfig = Field(ParkLockConfig(), description="park lock on the output")

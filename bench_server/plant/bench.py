@@ -24,6 +24,7 @@ import numpy as np
 from bench_server.core.errors import BenchValueError
 from bench_server.plant.dyno import InputDynoParams, OutputDynoParams
 from bench_server.plant.gains import gain_table, inverse_inertia, single_gains
+from bench_server.plant.park_lock import ParkLockParams
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -54,6 +55,7 @@ class BenchParams:
     friction: FrictionSolverParams = field(default_factory=FrictionSolverParams)
     h_s: float = 1e-4
     cycle_s: float = 1e-3
+    park: ParkLockParams = field(default_factory=ParkLockParams)
 
     def __post_init__(self) -> None:
         """Check that the elements match the gear train and the cycle is whole substeps."""

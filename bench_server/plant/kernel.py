@@ -23,8 +23,15 @@ from bench_server.plant.models.dyno import D_TINM, D_TOUTM
 from bench_server.plant.models.entry import entry
 from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_Y
 from bench_server.plant.models.gear_train import T_LOSS, T_TIME, kinetic, slips
+from bench_server.plant.models.park_lock import (
+    PARK_ENGAGED,
+    PV_BLOCKED,
+    PV_RATCHETS,
+    PV_STATE,
+    PV_TORQUE,
+)
 from bench_server.plant.models.pure import uncompiled
-from bench_server.plant.ports import PlantInputs, PlantOutputs
+from bench_server.plant.ports import PARK_STATE_NAMES, PlantInputs, PlantOutputs
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -43,7 +50,7 @@ def _entry(run: Any, coeffs: Coeffs, state: State) -> Any:
     looked up once (:func:`~bench_server.plant.models.entry.entry`).
     """
     flag, value = np.zeros((1, 1), dtype=np.bool_), np.zeros((1, 1))
-    sched = Schedule(np.zeros((1, 1, 1)), flag, flag, value, value)
+    sched = Schedule(np.zeros((1, 1, 1)), flag, flag, value, value, flag)
     return entry(run, coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1)))
 
 
@@ -100,7 +107,7 @@ class BatchBench:
         st = self.state
         st.q[r] = initial_speeds(p, gear, w_out_rad_s)
         engaged = p.train.gears[gear].elements if gear is not None else ()
-        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter):
+        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter, st.park):
             arr[r] = 0.0
         av, fv = st.actuator, st.friction
         for k, e in enumerate(p.elements):
@@ -122,6 +129,7 @@ class BatchBench:
         torque_set_nm: NDArray[F64],
         speed_set_rad_s: NDArray[F64],
         record: bool = True,
+        park: NDArray[np.bool_] | None = None,
     ) -> NDArray[F64] | None:
         """Advance all benches through a schedule of cycles.
 
@@ -131,12 +139,15 @@ class BatchBench:
         :param speed_set_rad_s: output speed set points ``(n, cycles)``.
         :param record: return the end-of-cycle record ``(n, cycles, 7 + 3 * elements)``
             (see :func:`~bench_server.plant.models.bench.record`).
+        :param park: P commanded ``(n, cycles)`` (default: never).
         """
         nc = cmd.shape[1]
         if cmd.shape != (self.n, nc, self.ne):
             raise BenchValueError(f"cmd must have shape (n, cycles, {self.ne}), got {cmd.shape}")
+        if park is None:
+            park = np.zeros((self.n, nc), dtype=np.bool_)
         for name, arr in (("pump", pump), ("enabled", enabled), ("torque_set_nm", torque_set_nm),
-                          ("speed_set_rad_s", speed_set_rad_s)):  # fmt: skip
+                          ("speed_set_rad_s", speed_set_rad_s), ("park", park)):  # fmt: skip
             if arr.shape != (self.n, nc):
                 raise BenchValueError(f"{name} must have shape {(self.n, nc)}, got {arr.shape}")
         rec = np.zeros((self.n, nc if record else 0, 7 + 3 * self.ne))
@@ -146,6 +157,7 @@ class BatchBench:
             np.ascontiguousarray(enabled, dtype=np.bool_),
             np.ascontiguousarray(torque_set_nm, dtype=F64),
             np.ascontiguousarray(speed_set_rad_s, dtype=F64),
+            np.ascontiguousarray(park, dtype=np.bool_),
         )
         self._kernel(self.coeffs, self.state, sched, self.params.substeps, self.params.h_s, rec)
         return rec if record else None
@@ -193,6 +205,7 @@ class BatchBench:
             np.array([[i.input_torque_set_nm] for i in inputs], dtype=F64),
             np.array([[i.output_speed_set_rad_s] for i in inputs], dtype=F64),
             record=False,
+            park=np.array([[i.park_request] for i in inputs], dtype=np.bool_),
         )
         return self.outputs_all()
 
@@ -223,6 +236,10 @@ class BatchBench:
         pres, y = av[:, :, AV_P].tolist(), fv[:, :, FV_Y].tolist()
         f, ast = fv[:, :, FV_F].tolist(), av[:, :, AV_STATE].astype(np.int64).tolist()
         state = STATES.__getitem__
+        pk = st.park[rows]
+        pst = pk[:, PV_STATE].astype(np.int64).tolist()
+        pn, pt = pk[:, PV_RATCHETS].astype(np.int64).tolist(), pk[:, PV_TORQUE].tolist()
+        pb = (pk[:, PV_BLOCKED] != 0.0).tolist()
         return [
             PlantOutputs(  # positional: cheapest (field order of PlantOutputs)
                 t[b],
@@ -237,6 +254,11 @@ class BatchBench:
                 tuple(f[b]),
                 loss[b],
                 ke[b],
+                PARK_STATE_NAMES[pst[b]],
+                pst[b] == int(PARK_ENGAGED),
+                pn[b],
+                pt[b],
+                pb[b],
             )
             for b in range(len(t))
         ]
@@ -251,7 +273,7 @@ class FastBench(BatchBench):
         flag = np.zeros((1, 1), dtype=np.bool_)
         # one cycle's inputs, refilled by every step (no arrays built per cycle)
         self._one = Schedule(np.zeros((1, 1, self.ne)), flag, flag.copy(), np.zeros((1, 1)),
-                             np.zeros((1, 1)))  # fmt: skip
+                             np.zeros((1, 1)), flag.copy())  # fmt: skip
         self._no_record = np.zeros((1, 0, 7 + 3 * self.ne))
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
@@ -266,6 +288,7 @@ class FastBench(BatchBench):
         u.enabled[0, 0] = inputs.drives_enabled
         u.torque_set[0, 0] = inputs.input_torque_set_nm
         u.speed_set[0, 0] = inputs.output_speed_set_rad_s
+        u.park[0, 0] = inputs.park_request
         p = self.params
         self._kernel(self.coeffs, self.state, u, p.substeps, p.h_s, self._no_record)
         return self.outputs(0)

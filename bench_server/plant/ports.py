@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+#: pawl states of the park lock, by code (``PARK_*`` of :mod:`bench_server.plant.models.park_lock`)
+PARK_STATE_NAMES = ("out", "tip", "drop", "engaged")
+
 
 @dataclass(frozen=True, slots=True)
 class PlantInputs:
@@ -18,6 +21,7 @@ class PlantInputs:
     :param drives_enabled: both dynamometers enabled.
     :param input_torque_set_nm: input machine torque set point.
     :param output_speed_set_rad_s: output machine speed set point.
+    :param park_request: P commanded (park-by-wire); not P otherwise.
     """
 
     valve_command_ma: tuple[float, ...]
@@ -25,11 +29,17 @@ class PlantInputs:
     drives_enabled: bool = True
     input_torque_set_nm: float = 0.0
     output_speed_set_rad_s: float = 0.0
+    park_request: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class PlantOutputs:
-    """State at the end of a cycle (sensor values are those of the cycle's last substep)."""
+    """State at the end of a cycle (sensor values are those of the cycle's last substep).
+
+    The park lock's fields (``park_*``) keep their defaults while it is disabled:
+    ``park_state`` is one of :data:`PARK_STATE_NAMES`, ``park_torque_nm`` the torque the
+    pawl puts on the output shaft in the cycle's last substep.
+    """
 
     t_s: float
     shaft_speeds_rad_s: tuple[float, ...]
@@ -43,3 +53,8 @@ class PlantOutputs:
     element_torque_nm: tuple[float, ...]
     loss_power_w: float
     kinetic_energy_j: float
+    park_state: str = "out"
+    park_engaged: bool = False
+    park_ratchet_count: int = 0
+    park_torque_nm: float = 0.0
+    park_release_blocked: bool = False

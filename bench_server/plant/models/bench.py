@@ -6,7 +6,9 @@ Per substep ``h`` of bench ``b``, everything from the state at the substep's sta
 2. friction torques of the coupled kpki loop (:func:`.friction.kpki`);
 3. machine torques (:func:`.dyno.input_machine`, :func:`.dyno.output_machine`);
 4. the actuators advance (:func:`.actuator.actuator`);
-5. the gear train integrates and the slips follow (:func:`.gear_train.gear_train`).
+5. the park lock, when enabled, adds its torque to the output shaft's
+   (:func:`.park_lock.park_lock`);
+6. the gear train integrates and the slips follow (:func:`.gear_train.gear_train`).
 
 Parameters travel as one :class:`Coeffs`, the state of ``n`` benches as one :class:`State`
 (leading bench axis ``b`` everywhere), the per-cycle inputs as one :class:`Schedule`.  Each
@@ -41,6 +43,7 @@ from bench_server.plant.models.friction import kpki
 from bench_server.plant.models.friction_columns import FV_COLUMNS, FV_F, FV_Y
 from bench_server.plant.models.gear_train import T_LOSS, acceleration_map, gear_train
 from bench_server.plant.models.lookup import tables
+from bench_server.plant.models.park_lock import PARK_STATES, PK_ON, park_coeffs, park_lock
 from bench_server.plant.models.shift_element import normal_forces
 
 if TYPE_CHECKING:
@@ -63,7 +66,8 @@ class Coeffs(NamedTuple):
     ``actuator[k, A_*]`` and ``valve[k]`` (:mod:`.actuator`); ``element[k, E_*]`` and the
     slip tables ``mu[k]`` (:mod:`.shift_element`); ``loop[L_*]`` and ``k_table[mask]``
     (:mod:`.friction`); ``dyno[DI_*/DO_*]`` (:mod:`.dyno`); the slip map ``g`` and the
-    acceleration map ``accel[M_*]`` (:mod:`.gear_train`).
+    acceleration map ``accel[M_*]`` (:mod:`.gear_train`); the park lock ``park[PK_*]``
+    (:mod:`.park_lock`).
     """
 
     actuator: NDArray[F64]
@@ -75,13 +79,15 @@ class Coeffs(NamedTuple):
     dyno: NDArray[F64]
     g: NDArray[F64]
     accel: NDArray[F64]
+    park: NDArray[F64]
 
 
 class State(NamedTuple):
     """The state of ``n`` benches.
 
     ``actuator[b, k, AV_*]``, ``friction[b, k, FV_*]``, ``dyno[b, D_*]``, coordinates
-    ``q[b]`` and their last derivative ``qdot[b]``, ``meter[b, T_LOSS/T_TIME]``.
+    ``q[b]`` and their last derivative ``qdot[b]``, ``meter[b, T_LOSS/T_TIME]``, the park
+    lock ``park[b, PV_*]``.
     """
 
     actuator: NDArray[F64]
@@ -90,13 +96,14 @@ class State(NamedTuple):
     q: NDArray[F64]
     qdot: NDArray[F64]
     meter: NDArray[F64]
+    park: NDArray[F64]
 
 
 class Schedule(NamedTuple):
     """Inputs per bench and cycle.
 
     Valve commands ``cmd[b, c, k]`` (mA), pump on, drives enabled, input torque set point
-    (N*m) and output speed set point (rad/s), each ``[b, c]``.
+    (N*m), output speed set point (rad/s) and P commanded (park lock), each ``[b, c]``.
     """
 
     cmd: NDArray[F64]
@@ -104,6 +111,7 @@ class Schedule(NamedTuple):
     enabled: NDArray[np.bool_]
     torque_set: NDArray[F64]
     speed_set: NDArray[F64]
+    park: NDArray[np.bool_]
 
 
 @njit(cache=True)
@@ -138,13 +146,16 @@ def cycle(
     w_set: float,
     nsub: int,
     h: float,
+    park: bool,
 ) -> None:
     """Advance bench ``b`` one cycle of ``nsub`` substeps ``h`` with constant inputs.
 
     Compiled without reference counting (see the module docstring): the hot loop borrows
     the caller's arrays.
     """
-    act, valve, el, mu, loop, k_table, dp, g, accel = c
+    act, valve, el, mu, loop, k_table, dp, g, accel = c[:9]
+    pc, pv = c.park, s.park[b]
+    parked = pc[PK_ON] != 0.0  # off: the cycle is exactly the one without a park lock
     # bench b's rows, taken once per cycle: the model functions index plain per-bench arrays
     av, fv, dyn = s.actuator[b], s.friction[b], s.dyno[b]
     q, qdot, meter = s.q[b], s.qdot[b], s.meter[b]
@@ -154,6 +165,8 @@ def cycle(
         t_in = input_machine(dp, dyn, q[0], en, t_set, h)
         t_out = output_machine(dp, dyn, q[1], en, w_set, h)
         actuator(act, valve, av, cmd, pump, h)
+        if parked:
+            t_out += park_lock(pc, pv, q[1], park, pump, h)
         gear_train(g, accel, q, qdot, meter, fv, t_in, t_out, h)
 
 
@@ -170,7 +183,8 @@ def run_cycles(c: Coeffs, s: State, u: Schedule, nsub: int, h: float, rec: NDArr
     for b in range(s.q.shape[0]):
         for cy in range(nc):
             cmd, pump, en = u.cmd[b, cy], u.pump[b, cy], u.enabled[b, cy]
-            cycle(c, s, b, cmd, pump, en, u.torque_set[b, cy], u.speed_set[b, cy], nsub, h)
+            t_set, w_set, park = u.torque_set[b, cy], u.speed_set[b, cy], u.park[b, cy]
+            cycle(c, s, b, cmd, pump, en, t_set, w_set, nsub, h, park)
             if recording:
                 record(s, b, rec[b, cy])
 
@@ -195,6 +209,7 @@ def pack(p: BenchParams, mx: Matrices) -> Coeffs:
         dyno_coeffs(p.input_dyno, p.output_dyno),
         mx.g,
         acceleration_map(mx.a_in, mx.a_out, mx.a_el),
+        park_coeffs(p.park),
     )
 
 
@@ -207,4 +222,5 @@ def new_state(n: int, ne: int, dof: int) -> State:
         np.zeros((n, dof)),
         np.zeros((n, dof)),
         np.zeros((n, 2)),
+        np.zeros((n, PARK_STATES)),
     )
