@@ -114,6 +114,15 @@ def _cmd_overlap(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_park_lock(args: argparse.Namespace) -> int:
+    from bench_server.experiments import figures, park_lock
+
+    result, traces = park_lock.run(plant_params(args))  # enabled by the experiment itself
+    with_figures(args, result, lambda out: figures.park_lock_figure(traces, out))
+    _emit(result, args.json)
+    return 0
+
+
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``experiment`` and its sub-commands."""
     exp = sub.add_parser("experiment", help="reproduce a component experiment of the paper")
@@ -147,3 +156,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     ov.add_argument("--speed", type=float, default=100.0, help="output speed (rad/s)")
     ov.add_argument("--torque", type=float, default=30.0, help="input torque (N*m)")
     ov.set_defaults(func=_cmd_overlap)
+    pl = exp_sub.add_parser(
+        "park-lock", help="park lock: ratchet speed sweep, hold torque, release under load"
+    )
+    common(pl)
+    pl.set_defaults(func=_cmd_park_lock)

@@ -139,6 +139,34 @@ def ratios_figure(
     return [_save(fig, out, "ratios_dynamic.png")]
 
 
+def park_lock_figure(traces: dict[str, dict[str, NDArray[np.float64]]], out: Path) -> list[Path]:
+    """Output speed, pawl state and torques per park lock scenario (one column each)."""
+    from bench_server.plant.ports import PARK_STATE_NAMES
+
+    fig = _figure(3, len(traces), (6.0 * len(traces), 8.0))
+    axes = fig.axes
+    n = len(traces)
+    for col, (name, tr) in enumerate(traces.items()):
+        ax_w, ax_s, ax_t = (axes[k * n + col] for k in range(3))
+        t = tr["t_s"] - tr["t_s"][0]
+        ax_w.plot(t, tr["w_out_rad_s"])
+        ax_w.set_title(f"{name}: output speed")
+        ax_w.set_ylabel("w_out / (rad/s)")
+        ax_s.step(t, tr["state"], where="post", color="C3")
+        ax_s.set_yticks(range(len(PARK_STATE_NAMES)), PARK_STATE_NAMES)
+        ax_s.set_title("pawl state (dotted: ratchet count)")
+        ax_n = ax_s.twinx()
+        ax_n.plot(t, tr["ratchets"], ":", color="C0")
+        ax_n.set_ylabel("ratchets")
+        ax_t.plot(t, -tr["park_torque_nm"], label="held by the pawl")
+        ax_t.plot(t, tr["machine_torque_nm"], "--", label="output machine", alpha=0.8)
+        ax_t.set_title("torque")
+        ax_t.set_ylabel("T / (N m)")
+        ax_t.set_xlabel("t / s")
+        ax_t.legend(loc="upper left", fontsize=8)
+    return [_save(fig, out, "park_lock.png")]
+
+
 def timing_figure(header: LogHeader, recs: NDArray[Any], out: Path) -> list[Path]:
     """Histograms (log counts) and time series of latency, jitter and execution time."""
     fig = _figure(2, 3, (15.0, 7.0))

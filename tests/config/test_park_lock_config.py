@@ -28,7 +28,8 @@ def test_park_lock_is_off_by_default_and_reaches_the_plant(tmp_path: Path) -> No
     path = tmp_path / "bench.toml"
     path.write_text("[park_lock]\nenabled = true\nteeth = 11\n", encoding="utf-8")
     park = load_bench_params(load_config(path), path).park
-    assert park.enabled and park.teeth == 11
+    assert park.enabled
+    assert park.teeth == 11
     assert park.ratchet_speed_rad_s == pytest.approx(10.0)
 
 

@@ -18,7 +18,6 @@ from bench_server.plant.models.park_lock import (
     PV_BLOCKED,
     PV_LOCK,
     PV_PHI,
-    PV_RATCHETS,
     PV_STATE,
     park_coeffs,
     park_lock,
@@ -55,7 +54,8 @@ def spinning(bench: FastBench, w: float, phi: float = 0.0) -> FastBench:
 def test_seats_below_w_max_without_a_ratchet(parked: BenchParams) -> None:
     b = spinning(FastBench(parked), 0.9 * W_MAX)
     outs = [b.step(coast(b.ne)) for _ in range(200)]
-    assert outs[-1].park_engaged and outs[-1].park_state == "engaged"
+    assert outs[-1].park_engaged
+    assert outs[-1].park_state == "engaged"
     assert all(o.park_ratchet_count == 0 for o in outs)
     # it seated in the first gap (entered at its start), within one pitch of travel
     lock = b.state.park[0, PV_LOCK]
@@ -67,7 +67,8 @@ def test_waits_on_the_tooth_tip_until_a_gap_comes(parked: BenchParams) -> None:
     b = spinning(FastBench(parked), 0.0, phi=0.5 * (PARK.gap_angle_rad + PITCH))  # on a tooth
     for _ in range(100):
         out = b.step(coast(b.ne))
-    assert out.park_state == "tip" and not out.park_engaged
+    assert out.park_state == "tip"
+    assert not out.park_engaged
     b.state.q[0, 1] = 1.0  # turn slowly: the next gap starts at one pitch
     for _ in range(800):
         out = b.step(coast(b.ne))
@@ -125,14 +126,17 @@ def test_release_needs_the_actuator_to_beat_spring_and_flank_friction(fn: object
     assert limit == pytest.approx(983.33, abs=0.01)
     below, above = engaged_state(0.95 * limit), engaged_state(1.05 * limit)
     t = fn(pc, below, 0.0, False, True, 1e-4)  # type: ignore[operator]
-    assert below[PV_STATE] == PARK_OUT and t == 0.0
+    assert below[PV_STATE] == PARK_OUT
+    assert t == 0.0
     t = fn(pc, above, 0.0, False, True, 1e-4)  # type: ignore[operator]
-    assert above[PV_STATE] == PARK_ENGAGED and above[PV_BLOCKED] == 1.0
+    assert above[PV_STATE] == PARK_ENGAGED
+    assert above[PV_BLOCKED] == 1.0
     assert t == pytest.approx(-1.05 * limit, rel=1e-9)
     # the load falls: the same command now releases
     above[PV_PHI] = 0.5 * PARK.backlash_rad + 0.5 * limit / PARK.stiffness_nm_rad
     fn(pc, above, 0.0, False, True, 1e-4)  # type: ignore[operator]
-    assert above[PV_STATE] == PARK_OUT and above[PV_BLOCKED] == 0.0
+    assert above[PV_STATE] == PARK_OUT
+    assert above[PV_BLOCKED] == 0.0
 
 
 def test_no_release_without_oil_and_emergency_p_on_pump_loss(parked: BenchParams) -> None:
