@@ -120,7 +120,11 @@ ELEMENTS = ("B08", "B05", "B06", "K81", "K38", "K27")
 def _default_rx() -> dict[str, str]:
     msg = {"B08": "EOL_Cmd_A", "B05": "EOL_Cmd_A", "B06": "EOL_Cmd_A"}
     out = {f"pressure_bar.{e}": f"{msg.get(e, 'EOL_Cmd_B')}.PCmd_{e}" for e in ELEMENTS}
-    return out | {"pump_enable": "EOL_Cmd_B.PumpEnable", "eol_mode": "EOL_Cmd_A.EolModeReq"}
+    return out | {
+        "pump_enable": "EOL_Cmd_B.PumpEnable",
+        "eol_mode": "EOL_Cmd_A.EolModeReq",
+        "park_request": "EOL_Cmd_B.ParkReq",
+    }
 
 
 def _default_tx() -> dict[str, str]:
@@ -134,6 +138,9 @@ def _default_tx() -> dict[str, str]:
         "eol_mode": "TCU_Status.EolMode",
         "session": "TCU_Status.Session",
         "dtc_count": "TCU_Status.DtcCount",
+        "park_state": "TCU_Status.ParkState",
+        "park_engaged": "TCU_Status.ParkEngaged",
+        "park_ratchets": "TCU_Status.ParkRatchets",
     }
     for e in ELEMENTS:
         msg = "TCU_Pressures_A" if e in ("B08", "B05", "B06") else "TCU_Pressures_B"
@@ -174,12 +181,14 @@ class CanMatrixConfig(_Model):
     )
     rx: dict[str, str] = Field(
         default_factory=_default_rx,
-        description="TCU input -> 'Message.Signal' (pressure_bar.<element>, pump_enable, eol_mode)",
+        description="TCU input -> 'Message.Signal' (pressure_bar.<element>, pump_enable, eol_mode, "
+        "park_request)",
     )
     tx: dict[str, str] = Field(
         default_factory=_default_tx,
         description="TCU output -> 'Message.Signal' (w_in_rpm, w_out_rpm, w_int_rpm, gear, "
-        "pressure_bar.<e>, state.<e>, pump, command_timeout, eol_mode, session, dtc_count)",
+        "pressure_bar.<e>, state.<e>, pump, command_timeout, eol_mode, session, dtc_count, "
+        "park_state, park_engaged, park_ratchets)",
     )
     counter_signal: str = Field("Alive", description="alive-counter signal of protected messages")
     checksum_signal: str = Field("Checksum", description="checksum signal of protected messages")

@@ -32,10 +32,11 @@ if TYPE_CHECKING:
 DEFAULT_DBC = Path(__file__).with_name("data") / "tcu_eol.dbc"
 
 #: TCU values the CAN matrix may receive (commands) and send (per element where ``.*``)
-RX_NAMES = ("pressure_bar.*", "pump_enable", "eol_mode")
+RX_NAMES = ("pressure_bar.*", "pump_enable", "eol_mode", "park_request")
 TX_NAMES = (
     "w_in_rpm", "w_out_rpm", "w_int_rpm", "gear", "pump", "command_timeout", "eol_mode",
-    "session", "dtc_count", "pressure_bar.*", "state.*",
+    "session", "dtc_count", "pressure_bar.*", "state.*", "park_state", "park_engaged",
+    "park_ratchets",
 )  # fmt: skip
 
 
@@ -118,6 +119,7 @@ def build_catalog(params: BenchParams, tags: list[Tag]) -> Catalog:
     sigs += [
         Signal("pump_enable", "tcu.command", "bool", "", True),
         Signal("eol_mode", "tcu.command", "int", "", True, 0.0, 255.0),
+        Signal("park_request", "tcu.command", "bool", "", True),
         Signal("gear", "tcu.command", "enum", "", True, choices=("none", *params.train.gears)),
     ]
     tx = [t for t in TX_NAMES if not t.endswith(".*")]
@@ -167,7 +169,8 @@ def build_image(
                 "not a PLC command or value; commands: "
                 f"{', '.join(INPUT_NAMES)}; values: {', '.join(VALUE_NAMES)}, "
                 "loss_power_w, sim_time_s, pressure_bar.<element>, slip_rad_s.<element>, "
-                "element_torque_nm.<element>, shaft_speed_rad_s.<shaft>",
+                "element_torque_nm.<element>, shaft_speed_rad_s.<shaft>, park_torque_nm, "
+                "park_engaged, park_ratchet_count",
             )
         if t.writable and not sig.writable:
             raise ConfigError(where, f"tags.{t.name}", "an actual value cannot be writable")

@@ -12,7 +12,10 @@ actuators plus the values for its status frames:
   plateau and whose design ratio matches ``w_in / w_out`` within ``ratio_tolerance``;
 * **DTCs**: ratio implausible (a full gear commanded, output turning, ratio off by more than
   the tolerance for ``fault_time_s``), pressure out of range (|p - p_cmd| above
-  ``pressure_tolerance_bar`` for ``fault_time_s`` on a commanded element).
+  ``pressure_tolerance_bar`` for ``fault_time_s`` on a commanded element);
+* **park-by-wire**: the automation's park request (P / not P), or a running park routine's
+  (:attr:`Tcu.park_override`), becomes the park lock's command (:meth:`Tcu.park_request`);
+  the status frames report the pawl's state, engagement and ratchet count.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from typing import TYPE_CHECKING
 
 from bench_server.core.errors import BenchValueError
 from bench_server.ecu.dtc import Dtc, DtcTable
+from bench_server.plant.ports import PARK_STATE_NAMES
 
 if TYPE_CHECKING:
     from bench_server.plant.ports import PlantOutputs
@@ -64,6 +68,7 @@ class TcuCommand:
     pressure_bar: tuple[float, ...]
     pump_enable: bool = True
     eol_mode: int = 1
+    park_request: bool = False
 
 
 @dataclass
@@ -88,6 +93,7 @@ class Tcu:
     _commanded_gear: str | None = None
     _engaged: tuple[tuple[int, str, float], ...] = ()
     _stale_timers: bool = False
+    park_override: bool | None = None  # set by the park routine (UDS 0x31 0x0203)
 
     def __post_init__(self) -> None:
         """Take the identification from the parameters (UDS 0x2E may rewrite it)."""
@@ -170,12 +176,21 @@ class Tcu:
             "eol_mode": float(self.command.eol_mode if self.command else 0),
             "session": float(session),
             "dtc_count": float(len(self.dtcs.matching(0x08))),
+            "park_state": float(PARK_STATE_NAMES.index(out.park_state)) if out else 0.0,
+            "park_engaged": float(out.park_engaged) if out else 0.0,
+            "park_ratchets": float(min(out.park_ratchet_count, 255)) if out else 0.0,
         }
         states = out.actuator_states if out else ("S1",) * len(self.p.elements)
         for k, name in enumerate(self.p.elements):
             vals[f"pressure_bar.{name}"] = out.pressures_bar[k] if out else 0.0
             vals[f"state.{name}"] = float(int(states[k][1]))
         return vals
+
+    def park_request(self) -> bool:
+        """Return the park lock's command: P (True) or not P, the routine's first."""
+        if self.park_override is not None:
+            return self.park_override
+        return self.command.park_request if self.command is not None else False
 
     def manual(self, command: TcuCommand) -> None:
         """Set the command from the control socket (manual mode: no timeout until CAN)."""

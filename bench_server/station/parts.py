@@ -34,12 +34,16 @@ def plant_value_names(params: BenchParams) -> dict[str, tuple[str, int]]:
     """Measured plant values: name -> (``PlantOutputs`` field, index; -1 for scalars).
 
     Per element: ``pressure_bar.<el>``, ``slip_rad_s.<el>``, ``element_torque_nm.<el>``; per
-    shaft: ``shaft_speed_rad_s.<shaft>``.
+    shaft: ``shaft_speed_rad_s.<shaft>``; the park lock's ``park_torque_nm`` (the torque the
+    pawl holds against the output machine), ``park_engaged`` and ``park_ratchet_count``.
     """
     tr = params.train
     out: dict[str, tuple[str, int]] = {
         "loss_power_w": ("loss_power_w", -1),
         "sim_time_s": ("t_s", -1),
+        "park_torque_nm": ("park_torque_nm", -1),
+        "park_engaged": ("park_engaged", -1),
+        "park_ratchet_count": ("park_ratchet_count", -1),
     }
     for i, el in enumerate(tr.element_names):
         out[f"pressure_bar.{el}"] = ("pressures_bar", i)

@@ -151,7 +151,8 @@ class Station:
 
         Names: a PLC command as ``plc.<command>`` (or the aliases ``input_torque_nm``,
         ``output_speed_rad_s``, ``pump_on``, ``drives_enabled``), ``gear`` (a gear or
-        ``none``), ``pressure_bar.<element>`` (a TCU pressure command).
+        ``none``), ``pressure_bar.<element>`` (a TCU pressure command), ``park_request``
+        (the TCU's park command: P or not P).
 
         :raises InvalidValueError: naming the signal and its range (the fieldbus refuses the same).
         :raises UnknownSignalError: listing the settable names.
@@ -164,6 +165,11 @@ class Station:
         if name == "gear":
             gear = self.catalog.get("gear", ("tcu.command",)).check(value)
             self._set_command(self.gear_pressures(None if gear == "none" else str(gear)))
+            return
+        if name == "park_request":
+            park = bool(self.catalog.get(name, ("tcu.command",)).check(value))
+            cur = self.tcu.command or TcuCommand((0.0,) * len(self._names))
+            self.tcu.manual(replace(cur, park_request=park))
             return
         if name.startswith("pressure_bar."):
             if name not in self._rx_pressures:
@@ -179,7 +185,7 @@ class Station:
             return
         raise UnknownSignalError(
             f"unknown parameter {name!r}; settable: input_torque_nm, output_speed_rad_s, "
-            "pump_on, drives_enabled, gear, pressure_bar.<element>, "
+            "pump_on, drives_enabled, gear, pressure_bar.<element>, park_request, "
             f"plc.<{'|'.join(INPUT_NAMES)}>"
         )
 
@@ -299,6 +305,7 @@ class Station:
                     tuple(values[n] for n in self._rx_pressures),
                     bool(values.get("pump_enable", 1.0)),
                     int(values.get("eol_mode", 1.0)),
+                    bool(values.get("park_request", 0.0)),
                 )
         po = self.plc.scan(t, self.plc_in, self.last)
         valves, pump = self.tcu.step(t, command, tcu_view)
@@ -308,6 +315,7 @@ class Station:
             po.drives_enabled,
             po.input_torque_set_nm,
             po.output_speed_set_rad_s,
+            self.tcu.park_request(),
         )
 
     def plant_done(self, out: PlantOutputs, k: int) -> None:
@@ -338,7 +346,7 @@ class Station:
 
     def _set_command(self, pressures: tuple[float, ...]) -> None:
         cur = self.tcu.command or TcuCommand((0.0,) * len(self._names))
-        self.tcu.manual(TcuCommand(pressures, cur.pump_enable, cur.eol_mode))
+        self.tcu.manual(TcuCommand(pressures, cur.pump_enable, cur.eol_mode, cur.park_request))
 
     def _tcu_view(self, out: PlantOutputs | None) -> PlantOutputs | None:
         """Return what the transmission's own speed sensors tell the TCU (dropouts read 0)."""

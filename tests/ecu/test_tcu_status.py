@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 TX_NAMES = {"w_in_rpm", "w_out_rpm", "w_int_rpm", "gear", "pump", "command_timeout", "eol_mode",
-            "session", "dtc_count"}  # fmt: skip
+            "session", "dtc_count", "park_state", "park_engaged", "park_ratchets"}  # fmt: skip
 
 
 def outputs(
@@ -83,6 +83,9 @@ def test_status_in_third_gear_follows_the_plant_and_the_command(
         "eol_mode": 2.0,
         "session": 64.0,
         "dtc_count": 0.0,
+        "park_state": 0.0,  # the park lock's defaults: out, not engaged, no ratchet
+        "park_engaged": 0.0,
+        "park_ratchets": 0.0,
     }
     for k, name in enumerate(tcu.p.elements):
         expected[f"pressure_bar.{name}"] = pressures[k]

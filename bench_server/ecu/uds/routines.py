@@ -1,5 +1,8 @@
 """Long-running UDS routines, stepped every cycle by the UDS server's ``poll``.
 
+0x0201 overlap upshift (:class:`OverlapShiftRoutine`), 0x0202 return-spring plateau
+(:class:`PlateauRoutine`), 0x0203 park lock test (:class:`ParkRoutine`).
+
 **0x0201 overlapping upshift** (paper section 3), option record
 ``from_gear (1 byte, 10 = R) | to_gear | tau_ms (uint16)``: the TCU takes over the element
 pressures (IO overrides), applies the on-coming element C2 at ``shift_pressure_bar``, sleeps
@@ -19,6 +22,7 @@ from typing import TYPE_CHECKING
 
 from bench_server.core.errors import BenchError
 from bench_server.ecu.uds.codes import Nrc
+from bench_server.plant.ports import PARK_STATE_NAMES
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -197,3 +201,58 @@ class PlateauRoutine:
                 ">BHhHh", 0, round(la * 1000), round(sa * 1000), round(lr * 1000), round(sr * 1000)
             )
         )
+
+
+@dataclass
+class ParkRoutine:
+    """**0x0203 park lock test**: command P or not P and report what the pawl did.
+
+    Option record: ``request (1 byte: 1 = P, 0 = not P) | timeout_ms (uint16, 1..10000)``.
+    The TCU takes over the park command (:attr:`Tcu.park_override`, kept until the session
+    ends) and waits until the pawl is seated (P) or out (not P), at most ``timeout_ms``.
+    Result: ``status (0 done, 1 timeout) | engaged (1/0) | pawl state (0 out, 1 tip, 2 drop,
+    3 engaged) | ratchet events during the routine (uint16) | time_ms (uint16) | park torque
+    (int16, N*m, at the end)``.  A release under too much load times out with engaged 1.
+    """
+
+    tcu: Tcu
+    request: bool
+    timeout_s: float
+    t0_s: float
+    ratchets0: int | None = None
+    on_done: Callable[[bytes], bytes] = field(default=lambda record: record)
+
+    @classmethod
+    def start(cls, tcu: Tcu, options: bytes, now_s: float) -> ParkRoutine:
+        """Check the option record; take over the park command.
+
+        :raises RoutineError: 0x13 bad length, 0x31 request not 0/1 or timeout out of range.
+        """
+        if len(options) != 3:
+            raise RoutineError(Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT, "3 option bytes")
+        (timeout_ms,) = struct.unpack(">H", options[1:3])
+        if options[0] > 1 or not 1 <= timeout_ms <= 10_000:
+            raise RoutineError(Nrc.REQUEST_OUT_OF_RANGE, "request 0/1, timeout 1..10000 ms")
+        tcu.park_override = bool(options[0])
+        return cls(tcu, bool(options[0]), timeout_ms / 1000.0, now_s)
+
+    def step(self, now_s: float, plant: PlantOutputs | None) -> bytes | None:
+        """Advance; return the final positive response when done."""
+        if plant is None:
+            return None
+        if self.ratchets0 is None:
+            self.ratchets0 = plant.park_ratchet_count
+        t = now_s - self.t0_s
+        done = plant.park_engaged if self.request else plant.park_state == "out"
+        if not done and t < self.timeout_s:
+            return None
+        record = struct.pack(
+            ">BBBHHh",
+            0 if done else 1,
+            int(plant.park_engaged),
+            PARK_STATE_NAMES.index(plant.park_state),
+            min(plant.park_ratchet_count - self.ratchets0, 0xFFFF),
+            min(round(t * 1000), 0xFFFF),
+            max(-0x8000, min(0x7FFF, round(plant.park_torque_nm))),
+        )
+        return self.on_done(record)

@@ -10,8 +10,8 @@ session, relocks and hands IO control back to the ECU.
 Services: 0x10 (default 01, extended 03, EOL 40; EOL only from extended), 0x11 (01 hard,
 03 soft), 0x27 (01/02, key = seed XOR key_mask), 0x22, 0x2E (VIN and serial, EOL session and
 unlocked), 0x2F (element pressure 0x0201.., extended/EOL and unlocked), 0x31 (0x0201 overlap
-shift, 0x0202 return-spring plateau; extended/EOL and unlocked), 0x19 (01, 02),
-0x14 (group FFFFFF), 0x3E.
+shift, 0x0202 return-spring plateau, 0x0203 park lock test; extended/EOL and unlocked),
+0x19 (01, 02), 0x14 (group FFFFFF), 0x3E.
 
 NRC order (ISO 14229-1:2013 figures 5 and 6): :data:`SERVICES` describes each SID and
 sub-function (sessions, security, sequence, length) and ``checks.first_failure`` applies the
@@ -30,7 +30,12 @@ from bench_server.ecu.dtc import AVAILABILITY_MASK
 from bench_server.ecu.uds.checks import Service, SubFunction, at_least, exactly, first_failure
 from bench_server.ecu.uds.checks import identifiers as did_list
 from bench_server.ecu.uds.codes import Nrc, Session, Sid, negative
-from bench_server.ecu.uds.routines import OverlapShiftRoutine, PlateauRoutine, RoutineError
+from bench_server.ecu.uds.routines import (
+    OverlapShiftRoutine,
+    ParkRoutine,
+    PlateauRoutine,
+    RoutineError,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -43,9 +48,12 @@ DID_SPEEDS, DID_PRESSURES, DID_STATES, DID_GEAR = 0x0101, 0x0102, 0x0103, 0x0104
 DID_IO_BASE = 0x0201  # + element index: IO control of one element's pressure
 RID_OVERLAP_SHIFT = 0x0201
 RID_PLATEAU = 0x0202
-ROUTINES: dict[int, type[OverlapShiftRoutine] | type[PlateauRoutine]] = {
+RID_PARK = 0x0203
+Routine = OverlapShiftRoutine | PlateauRoutine | ParkRoutine
+ROUTINES: dict[int, type[Routine]] = {
     RID_OVERLAP_SHIFT: OverlapShiftRoutine,
     RID_PLATEAU: PlateauRoutine,
+    RID_PARK: ParkRoutine,
 }
 STATES = {"S1": 1, "S2": 2, "S3": 3, "S4": 4}
 _NOT_DEFAULT = frozenset({Session.EXTENDED, Session.EOL})
@@ -116,7 +124,7 @@ class UdsServer:
         self._attempts = 0
         self._locked_until = -1.0
         self._last_request_s = 0.0
-        self.routine: OverlapShiftRoutine | PlateauRoutine | None = None
+        self.routine: Routine | None = None
         self._routine_rid = 0
         self._results: dict[int, bytes] = {}
         self._next_pending_s = 0.0
@@ -128,6 +136,7 @@ class UdsServer:
         self.unlocked = False
         self._seed = None
         self.tcu.overrides.clear()
+        self.tcu.park_override = None
         self.routine = None
 
     def request(self, payload: bytes, now_s: float) -> list[bytes]:
