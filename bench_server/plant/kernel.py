@@ -11,6 +11,7 @@ readable reference that the tests hold the compiled kernel to.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -236,11 +237,7 @@ class BatchBench:
         pres, y = av[:, :, AV_P].tolist(), fv[:, :, FV_Y].tolist()
         f, ast = fv[:, :, FV_F].tolist(), av[:, :, AV_STATE].astype(np.int64).tolist()
         state = STATES.__getitem__
-        pk = st.park[rows]
-        pst = pk[:, PV_STATE].astype(np.int64).tolist()
-        pn, pt = pk[:, PV_RATCHETS].astype(np.int64).tolist(), pk[:, PV_TORQUE].tolist()
-        pb = (pk[:, PV_BLOCKED] != 0.0).tolist()
-        return [
+        outs = [
             PlantOutputs(  # positional: cheapest (field order of PlantOutputs)
                 t[b],
                 tuple(sh[b]),
@@ -254,14 +251,23 @@ class BatchBench:
                 tuple(f[b]),
                 loss[b],
                 ke[b],
-                PARK_STATE_NAMES[pst[b]],
-                pst[b] == int(PARK_ENGAGED),
-                pn[b],
-                pt[b],
-                pb[b],
             )
             for b in range(len(t))
         ]
+        return self._with_park(outs, rows) if p.park.enabled else outs
+
+    def _with_park(self, outs: list[PlantOutputs], rows: slice) -> list[PlantOutputs]:
+        """Add the park lock's outputs (only when enabled: otherwise they keep their defaults)."""
+        pk = self.state.park[rows]
+        code = pk[:, PV_STATE].astype(np.int64).tolist()
+        n, tq = pk[:, PV_RATCHETS].astype(np.int64).tolist(), pk[:, PV_TORQUE].tolist()
+        blocked = (pk[:, PV_BLOCKED] != 0.0).tolist()
+        engaged = int(PARK_ENGAGED)
+        return [
+            replace(o, park_state=PARK_STATE_NAMES[code[b]], park_engaged=code[b] == engaged,
+                    park_ratchet_count=n[b], park_torque_nm=tq[b], park_release_blocked=blocked[b])
+            for b, o in enumerate(outs)
+        ]  # fmt: skip
 
 
 class FastBench(BatchBench):
