@@ -255,6 +255,7 @@ class Station:
                 "drives_enabled": self.inputs.drives_enabled,
                 "input_torque_nm": self.inputs.input_torque_set_nm,
                 "output_speed_rad_s": self.inputs.output_speed_set_rad_s,
+                "park_request": self.inputs.park_request,
             },
             "plc": {
                 "mode": self.plc.mode.name,
@@ -278,6 +279,7 @@ class Station:
             },
             "w_in_rad_s": out.w_in_rad_s if out else 0.0,
             "w_out_rad_s": out.w_out_rad_s if out else 0.0,
+            "park_state": out.park_state if out else "out",
         }
 
     # -- the cycle -----------------------------------------------------------------------

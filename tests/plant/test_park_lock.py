@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from bench_server.plant.kernel import FastBench, ReferenceBench
+from bench_server.plant.kernel import BatchBench, FastBench, ReferenceBench
 from bench_server.plant.models.park_lock import (
     PARK_ENGAGED,
     PARK_OUT,
@@ -197,3 +197,17 @@ def test_disabled_park_lock_leaves_every_figure_unchanged(bench_params: BenchPar
     assert not b.state.park.any()
     defaults = {f.name: f.default for f in fields(ob) if f.name.startswith("park_")}
     assert {n: getattr(ob, n) for n in defaults} == defaults
+
+
+def test_a_batch_runs_each_bench_as_alone_with_its_own_p_command(parked: BenchParams) -> None:
+    """Two benches, one with P and one without: each is the single bench bit for bit."""
+    batch = BatchBench(parked, 2)
+    singles = [spinning(FastBench(parked), 0.5 * W_MAX) for _ in range(2)]
+    batch.state.q[:, 1] = 0.5 * W_MAX
+    ne = len(parked.elements)
+    for c in range(80):
+        inputs = [coast(ne, park=True), coast(ne, park=c < 40)]
+        outs = batch.step_all(inputs)
+        assert outs == [singles[0].step(inputs[0]), singles[1].step(inputs[1])]
+    assert outs[0].park_engaged
+    assert not outs[1].park_engaged  # seated, then released (not P, unloaded)
