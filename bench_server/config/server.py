@@ -20,6 +20,9 @@ Signal = Literal[
     "element_torque_nm",
     "shaft_speeds_rad_s",
     "loss_power_w",
+    "park_torque_nm",
+    "park_engaged",
+    "park_ratchet_count",
 ]
 SIGNALS: tuple[str, ...] = get_args(Signal)
 
