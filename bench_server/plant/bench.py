@@ -23,6 +23,7 @@ import numpy as np
 
 from bench_server.core.errors import BenchValueError
 from bench_server.plant.dyno import InputDynoParams, OutputDynoParams
+from bench_server.plant.effects import EffectsParams
 from bench_server.plant.gains import gain_table, inverse_inertia, single_gains
 
 if TYPE_CHECKING:
@@ -54,6 +55,7 @@ class BenchParams:
     friction: FrictionSolverParams = field(default_factory=FrictionSolverParams)
     h_s: float = 1e-4
     cycle_s: float = 1e-3
+    effects: EffectsParams = field(default_factory=EffectsParams)
 
     def __post_init__(self) -> None:
         """Check that the elements match the gear train and the cycle is whole substeps."""
@@ -78,12 +80,17 @@ class Matrices:
     """Precomputed matrices of a :class:`BenchParams` (shared by both engines)."""
 
     def __init__(self, p: BenchParams) -> None:
-        """Reduced inertia with dyno rotors, ``M^-1`` columns, gain tables."""
+        """Reduced inertia with dyno rotors, ``M^-1`` columns, gain tables.
+
+        With compliant shafts the dyno rotors are behind the springs, not on the shafts.
+        """
         tr = p.train
         extra = {
             tr.spec.input_shaft: p.input_dyno.inertia_kg_m2,
             tr.spec.output_shaft: p.output_dyno.inertia_kg_m2,
         }
+        if p.effects.shafts.enabled:
+            extra = {}
         self.m: NDArray[np.float64] = tr.reduced_inertia(extra)
         minv = np.linalg.inv(self.m)
         self.g: NDArray[np.float64] = np.ascontiguousarray(tr.g)

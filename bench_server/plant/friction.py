@@ -117,7 +117,7 @@ class KpkiFriction:
         self._k_table = np.zeros((2, 1, 1))  # gain matrix per stuck set: {} and {0}
         self._k_table[1, 0, 0] = params.k_pi
         self._fv = np.zeros((1, FV_COLUMNS))
-        self._kpki = entry(kpki, el, self._mu, loop, self._k_table, self._fv, 0.0)
+        self._kpki = entry(kpki, el, self._mu, loop, self._k_table, self._fv, 0.0, 1.0)
 
     def reset(self) -> None:
         """Return to the stuck, unloaded initial state."""
@@ -166,7 +166,7 @@ class KpkiFriction:
         fv = self._fv
         fv[0, FV_Y] = v_rel
         fv[0, FV_FN] = f_normal
-        self._kpki(self._el, self._mu, self._loop, self._k_table, fv, dt_s)
+        self._kpki(self._el, self._mu, self._loop, self._k_table, fv, dt_s, 1.0)
         return float(fv[0, FV_F])
 
 

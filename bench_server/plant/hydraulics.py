@@ -137,7 +137,9 @@ class ClutchActuator:
         self._coef, self._valve = actuator_coeffs([params])
         self._av = np.zeros((1, AV_COLUMNS))
         self._cmd = np.zeros(1)
-        self._actuator = entry(actuator, self._coef, self._valve, self._av, self._cmd, True, 0.0)
+        self._actuator = entry(
+            actuator, self._coef, self._valve, self._av, self._cmd, True, 0.0, np.inf, 1.0, 1.0
+        )
         self.last_transition: Transition | None = None
         self.reset()
 
@@ -220,7 +222,7 @@ class ClutchActuator:
         av = self._av
         before = int(av[0, AV_STATE])
         self._cmd[0] = valve_command_ma
-        self._actuator(self._coef, self._valve, av, self._cmd, bool(supply), dt_s)
+        self._actuator(self._coef, self._valve, av, self._cmd, bool(supply), dt_s, np.inf, 1.0, 1.0)
         self.last_transition = _FIRED.get((before, int(av[0, AV_STATE])))
         return float(av[0, AV_P])
 

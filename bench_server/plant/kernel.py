@@ -18,8 +18,25 @@ import numpy as np
 from bench_server.core.errors import BenchValueError
 from bench_server.plant.bench import Matrices, initial_speeds
 from bench_server.plant.models.actuator import AV_P, AV_POST, AV_PRE, AV_S, AV_STATE, S1, S3
-from bench_server.plant.models.bench import Coeffs, Schedule, State, new_state, pack, run_cycles
+from bench_server.plant.models.bench import (
+    Coeffs,
+    Schedule,
+    State,
+    new_state,
+    pack,
+    record_width,
+    run_cycles,
+)
 from bench_server.plant.models.dyno import D_TINM, D_TOUTM
+from bench_server.plant.models.effects import (
+    N_PLINE,
+    N_TOIL,
+    N_TSIN,
+    N_TSOUT,
+    N_WDIN,
+    N_WDOUT,
+    X_TSET,
+)
 from bench_server.plant.models.entry import entry
 from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_Y
 from bench_server.plant.models.gear_train import T_LOSS, T_TIME, kinetic, slips
@@ -100,8 +117,13 @@ class BatchBench:
         st = self.state
         st.q[r] = initial_speeds(p, gear, w_out_rad_s)
         engaged = p.train.gears[gear].elements if gear is not None else ()
-        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter):
+        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter, st.env):
             arr[r] = 0.0
+        ef = p.effects
+        st.env[r, N_TOIL] = ef.oil.initial_c
+        st.env[r, N_PLINE] = ef.supply.line_pressure_bar  # a bench that has been running
+        st.env[r, N_WDIN] = st.q[r, 0]
+        st.env[r, N_WDOUT] = st.q[r, 1]
         av, fv = st.actuator, st.friction
         for k, e in enumerate(p.elements):
             on = e.name in engaged
@@ -139,7 +161,7 @@ class BatchBench:
                           ("speed_set_rad_s", speed_set_rad_s)):  # fmt: skip
             if arr.shape != (self.n, nc):
                 raise BenchValueError(f"{name} must have shape {(self.n, nc)}, got {arr.shape}")
-        rec = np.zeros((self.n, nc if record else 0, 7 + 3 * self.ne))
+        rec = np.zeros((self.n, nc if record else 0, record_width(self.ne)))
         sched = Schedule(
             np.ascontiguousarray(cmd, dtype=F64),
             np.ascontiguousarray(pump, dtype=np.bool_),
@@ -164,7 +186,7 @@ class BatchBench:
         if params.train != self.params.train:
             raise BenchValueError("set_params cannot change the gear train")
         new = pack(params, self.mx)
-        names = ("actuator", "valve", "element", "mu")
+        names = ("actuator", "valve", "element", "mu", "fx", "dr", "eta", "mu_t")
         for name in names:
             old, arr = getattr(self.coeffs, name), getattr(new, name)
             if arr.shape != old.shape:
@@ -174,6 +196,10 @@ class BatchBench:
         for name in names:
             np.copyto(getattr(self.coeffs, name), getattr(new, name))
         self.params = params
+
+    def set_oil_set_point(self, t_c: float) -> None:
+        """Change the oil conditioning's set point (degC) of every bench while running."""
+        self.coeffs.fx[X_TSET] = t_c
 
     def step_all(self, inputs: list[PlantInputs]) -> list[PlantOutputs]:
         """Advance every bench one cycle with its own inputs; return all their outputs.
@@ -215,8 +241,16 @@ class BatchBench:
         kin = np.empty(q.shape[0])
         self._slips(q, self._g_shafts, shafts)
         self._kinetic(q, self.mx.m, kin)
-        t_in = (dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
-        t_out = (-(dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
+        env = st.env[rows]
+        if p.effects.shafts.enabled:  # the torque flanges measure the shafts' torques
+            t_in = env[:, N_TSIN].tolist()
+            t_out = (-env[:, N_TSOUT]).tolist()
+            w_dyn = env[:, [N_WDIN, N_WDOUT]].tolist()
+        else:
+            t_in = (dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
+            t_out = (-(dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
+            w_dyn = q[:, :2].tolist()
+        oil, line = env[:, N_TOIL].tolist(), env[:, N_PLINE].tolist()
         sh, ke = shafts.tolist(), kin.tolist()
         ql, t, loss = q.tolist(), st.meter[rows, T_TIME].tolist(), st.meter[rows, T_LOSS].tolist()
         av, fv = st.actuator[rows], st.friction[rows]
@@ -237,6 +271,10 @@ class BatchBench:
                 tuple(f[b]),
                 loss[b],
                 ke[b],
+                oil[b],
+                line[b],
+                w_dyn[b][0],
+                w_dyn[b][1],
             )
             for b in range(len(t))
         ]
@@ -252,7 +290,7 @@ class FastBench(BatchBench):
         # one cycle's inputs, refilled by every step (no arrays built per cycle)
         self._one = Schedule(np.zeros((1, 1, self.ne)), flag, flag.copy(), np.zeros((1, 1)),
                              np.zeros((1, 1)))  # fmt: skip
-        self._no_record = np.zeros((1, 0, 7 + 3 * self.ne))
+        self._no_record = np.zeros((1, 0, record_width(self.ne)))
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         """Advance one cycle; return the outputs at its end."""

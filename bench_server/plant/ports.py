@@ -43,3 +43,7 @@ class PlantOutputs:
     element_torque_nm: tuple[float, ...]
     loss_power_w: float
     kinetic_energy_j: float
+    oil_temperature_c: float = 80.0
+    line_pressure_bar: float = 20.0
+    w_dyno_in_rad_s: float = 0.0
+    w_dyno_out_rad_s: float = 0.0

@@ -87,7 +87,7 @@ def test_record_of_run_equals_the_outputs_cycle_by_cycle(bench_params: BenchPara
     rec = recorded.run(cmd, ones, ones, np.full((1, n), 60.0), np.full((1, n), 100.0))
     assert rec is not None
     ne = recorded.ne
-    assert rec.shape == (1, n, 7 + 3 * ne)
+    assert rec.shape == (1, n, 7 + 3 * ne + 4)
     for c in range(n):
         o = stepped.step(PlantInputs(tuple(cmd[0, c]), True, True, 60.0, 100.0))
         r = rec[0, c]
@@ -95,7 +95,8 @@ def test_record_of_run_equals_the_outputs_cycle_by_cycle(bench_params: BenchPara
         assert r[6] == o.loss_power_w
         assert tuple(r[7 : 7 + ne]) == o.pressures_bar
         assert tuple(r[7 + ne : 7 + 2 * ne]) == o.slip_rad_s
-        assert tuple(r[7 + 2 * ne :]) == o.element_torque_nm
+        assert tuple(r[7 + 2 * ne : 7 + 3 * ne]) == o.element_torque_nm
+        assert (r[7 + 3 * ne], r[8 + 3 * ne]) == (o.oil_temperature_c, o.line_pressure_bar)
         assert r[4] == stepped.state.dyno[0, D_TINM]
         assert (r[2], r[3]) == (stepped.state.qdot[0, 0], stepped.state.qdot[0, 1])
         assert r[5] == stepped.state.dyno[0, D_TOUTM]

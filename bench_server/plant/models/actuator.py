@@ -142,17 +142,24 @@ def actuator(
     cmd: NDArray[F64],
     pump: bool,
     h: float,
+    p_line: float,
+    fill_apply: float,
+    fill_release: float,
 ) -> None:
     """Advance every actuator of one bench one step ``h`` with valve commands ``cmd`` (mA).
 
     ``coef`` and ``valve`` as :func:`actuator_coeffs` packs them; the bench's state ``av[k, AV_*]``.
     Per element, in this order:
 
-    1. ``p_set`` from the valve table (zero without oil supply, ``pump`` off);
+    1. ``p_set`` from the valve table (zero without oil supply, ``pump`` off), at most the
+       line pressure ``p_line`` (:mod:`.supply`; infinite without the supply effect);
     2. at most one transition of Table 1 (:func:`transition`);
     3. the gap variable integrates in the new state, paper eq. 2 with its derivative:
-       ``ds/dt = +1/t_gap`` in S2, ``-1/t_gap`` in S4, held otherwise, clamped to [0, 1];
-    4. the Moore output (zero without supply) drives both PT2 elements (:func:`pt2`);
+       ``ds/dt = +f_a/t_gap`` in S2, ``-f_r/t_gap`` in S4, held otherwise, clamped to
+       [0, 1]; the fill factors ``f_a``, ``f_r`` are 1 on the ideal bench (viscosity and
+       supply slow the fill, :mod:`.oil` and :mod:`.supply`);
+    4. the Moore output (zero without supply, at most ``p_line``) drives both PT2 elements
+       (:func:`pt2`);
     5. the pressure is their blend (paper eqs. 3-5 as the text means them: the pre-gap PT2
        is fully active at ``s = 0``, the post-gap PT2 at ``s = 1``)::
 
@@ -160,21 +167,25 @@ def actuator(
     """
     for k in range(coef.shape[0]):
         p_set = interp(valve, k, cmd[k]) if pump else 0.0
+        if p_set > p_line:
+            p_set = p_line
         av[k, AV_PSET] = p_set
         s = av[k, AV_S]
         thresholds = (coef[k, A_PB], coef[k, A_A0], coef[k, A_PRSA], coef[k, A_PRSD])
         new = transition(int(av[k, AV_STATE]), s, p_set, thresholds)
         av[k, AV_STATE] = new
         if new == S2:
-            s = min(1.0, s + h / coef[k, A_TGAP])
+            s = min(1.0, s + h / coef[k, A_TGAP] * fill_apply)
         elif new == S4:
-            s = max(0.0, s - h / coef[k, A_TGAP])
+            s = max(0.0, s - h / coef[k, A_TGAP] * fill_release)
         av[k, AV_S] = s
         if pump:
             levels = (
                 coef[k, A_PB], coef[k, A_A0], coef[k, A_DPA], coef[k, A_D0], coef[k, A_DPD],
             )  # fmt: skip
             target = moore_output(new, s, p_set, levels)
+            if target > p_line:
+                target = p_line
         else:
             target = 0.0
         w2, d = coef[k, A_W2PRE], coef[k, A_DPRE]

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from numba import njit
 
+from bench_server.plant.effects import pack_effects
 from bench_server.plant.models.actuator import AV_COLUMNS, AV_P, actuator, actuator_coeffs
 from bench_server.plant.models.dyno import (
     D_TINM,
@@ -37,11 +38,34 @@ from bench_server.plant.models.dyno import (
     input_machine,
     output_machine,
 )
+from bench_server.plant.models.effects import (
+    N_COLUMNS,
+    N_EFRIC,
+    N_EMESH,
+    N_FILL,
+    N_MUF,
+    N_PLINE,
+    N_SUPF,
+    N_TOIL,
+    N_TSIN,
+    N_TSOUT,
+    N_WDIN,
+    N_WDOUT,
+    X_ON_DRAG,
+    X_ON_LOSS,
+    X_ON_SHAFT,
+    X_ON_SUPPLY,
+    X_PLINE0,
+)
 from bench_server.plant.models.friction import kpki
 from bench_server.plant.models.friction_columns import FV_COLUMNS, FV_F, FV_Y
 from bench_server.plant.models.gear_train import T_LOSS, acceleration_map, gear_train
 from bench_server.plant.models.lookup import tables
-from bench_server.plant.models.shift_element import normal_forces
+from bench_server.plant.models.losses import drag, input_losses
+from bench_server.plant.models.oil import oil_properties, oil_temperature
+from bench_server.plant.models.shafts import shaft_torques, shaft_twist
+from bench_server.plant.models.shift_element import E_FDRAG, E_MUS, normal_forces
+from bench_server.plant.models.supply import supply
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -52,9 +76,16 @@ F64 = np.float64
 #: numba option (not in its type stubs): compile without reference counting, see above
 NO_REFCOUNT: dict[str, Any] = {"_nrt": False}
 
-# columns of a cycle record: then pressures, slips and torques, ne columns each
+# columns of a cycle record: then pressures, slips and torques, ne columns each, then the
+# effects' oil temperature, line pressure and shaft torques (record_width)
 R_W_IN, R_W_OUT, R_QDOT_IN, R_QDOT_OUT, R_T_IN_M, R_T_OUT_M, R_LOSS = range(7)
 R_PRESSURE = 7
+R_EXTRA = 4
+
+
+def record_width(ne: int) -> int:
+    """Columns of a cycle record with ``ne`` elements."""
+    return R_PRESSURE + 3 * ne + R_EXTRA
 
 
 class Coeffs(NamedTuple):
@@ -63,7 +94,9 @@ class Coeffs(NamedTuple):
     ``actuator[k, A_*]`` and ``valve[k]`` (:mod:`.actuator`); ``element[k, E_*]`` and the
     slip tables ``mu[k]`` (:mod:`.shift_element`); ``loop[L_*]`` and ``k_table[mask]``
     (:mod:`.friction`); ``dyno[DI_*/DO_*]`` (:mod:`.dyno`); the slip map ``g`` and the
-    acceleration map ``accel[M_*]`` (:mod:`.gear_train`).
+    acceleration map ``accel[M_*]`` (:mod:`.gear_train`); the effects' parameters ``fx[X_*]``,
+    per element ``dr[k, D_*]``, the gear efficiency ``eta[mask]`` and the friction factor
+    table ``mu_t`` (:mod:`.effects`).
     """
 
     actuator: NDArray[F64]
@@ -75,13 +108,18 @@ class Coeffs(NamedTuple):
     dyno: NDArray[F64]
     g: NDArray[F64]
     accel: NDArray[F64]
+    fx: NDArray[F64]
+    dr: NDArray[F64]
+    eta: NDArray[F64]
+    mu_t: NDArray[F64]
 
 
 class State(NamedTuple):
     """The state of ``n`` benches.
 
     ``actuator[b, k, AV_*]``, ``friction[b, k, FV_*]``, ``dyno[b, D_*]``, coordinates
-    ``q[b]`` and their last derivative ``qdot[b]``, ``meter[b, T_LOSS/T_TIME]``.
+    ``q[b]`` and their last derivative ``qdot[b]``, ``meter[b, T_LOSS/T_TIME]``, the
+    effects' state ``env[b, N_*]`` (:mod:`.effects`).
     """
 
     actuator: NDArray[F64]
@@ -90,6 +128,7 @@ class State(NamedTuple):
     q: NDArray[F64]
     qdot: NDArray[F64]
     meter: NDArray[F64]
+    env: NDArray[F64]
 
 
 class Schedule(NamedTuple):
@@ -124,6 +163,9 @@ def record(s: State, b: int, r: NDArray[F64]) -> None:
         r[R_PRESSURE + k] = s.actuator[b, k, AV_P]
         r[R_PRESSURE + ne + k] = s.friction[b, k, FV_Y]
         r[R_PRESSURE + 2 * ne + k] = s.friction[b, k, FV_F]
+    x = R_PRESSURE + 3 * ne
+    env = s.env[b]
+    r[x], r[x + 1], r[x + 2], r[x + 3] = env[N_TOIL], env[N_PLINE], env[N_TSIN], env[N_TSOUT]
 
 
 @njit(cache=True, **NO_REFCOUNT)  # type: ignore[untyped-decorator]
@@ -144,17 +186,42 @@ def cycle(
     Compiled without reference counting (see the module docstring): the hot loop borrows
     the caller's arrays.
     """
-    act, valve, el, mu, loop, k_table, dp, g, accel = c
+    act, valve, el, mu, loop, k_table, dp, g, accel, fx, dr, eta, mu_t = c
     # bench b's rows, taken once per cycle: the model functions index plain per-bench arrays
     av, fv, dyn = s.actuator[b], s.friction[b], s.dyno[b]
-    q, qdot, meter = s.q[b], s.qdot[b], s.meter[b]
+    q, qdot, meter, env = s.q[b], s.qdot[b], s.meter[b], s.env[b]
+    # the oil's properties change over minutes: once per cycle
+    oil_properties(fx, mu_t, env)
+    mu_f, fill = env[N_MUF], env[N_FILL]
+    on_drag, on_loss = fx[X_ON_DRAG] != 0.0, fx[X_ON_LOSS] != 0.0
+    on_supply, on_shaft = fx[X_ON_SUPPLY] != 0.0, fx[X_ON_SHAFT] != 0.0
+    p_line = fx[X_PLINE0]
     for _ in range(nsub):
         normal_forces(el, act, av, fv)
-        kpki(el, mu, loop, k_table, fv, h)
-        t_in = input_machine(dp, dyn, q[0], en, t_set, h)
-        t_out = output_machine(dp, dyn, q[1], en, w_set, h)
-        actuator(act, valve, av, cmd, pump, h)
+        kpki(el, mu, loop, k_table, fv, h, mu_f)
+        if on_drag:
+            drag(dr, fx, env, fv)
+        w_din, w_dout = (env[N_WDIN], env[N_WDOUT]) if on_shaft else (q[0], q[1])
+        t_in = input_machine(dp, dyn, w_din, en, t_set, h)
+        t_out = output_machine(dp, dyn, w_dout, en, w_set, h)
+        if on_shaft:
+            shaft_torques(fx, env, q[0], q[1], t_in, t_out, h)
+            t_in, t_out = env[N_TSIN], env[N_TSOUT]
+        if on_supply:
+            supply(fx, dr, act, av, env, q[0], pump, h)
+            p_line = env[N_PLINE]
+            actuator(act, valve, av, cmd, True, h, p_line, fill * env[N_SUPF], fill)
+        else:
+            actuator(act, valve, av, cmd, pump, h, np.inf, fill, fill)
+        if on_loss:
+            t_loss = input_losses(fx, eta, env, fv, t_in, q[0], p_line)
+            env[N_EMESH] += h * t_loss * q[0]
+            t_in -= t_loss
         gear_train(g, accel, q, qdot, meter, fv, t_in, t_out, h)
+        env[N_EFRIC] += h * meter[T_LOSS]
+        if on_shaft:
+            shaft_twist(env, q[0], q[1], h)
+    oil_temperature(fx, env, nsub * h)
 
 
 @njit(cache=True)
@@ -185,16 +252,29 @@ def pack(p: BenchParams, mx: Matrices) -> Coeffs:
         ]
     )
     fr = p.friction
+    fx, dr, eta, mu_t = pack_effects(p)
+    ch = p.effects.friction
+    if ch.enabled:  # the configured characteristic replaces every element's
+        el[:, E_MUS] = ch.mu_static
+        mu_tab = tables([(ch.mu_slip.x, ch.mu_slip.y)] * len(p.elements))
+    else:
+        mu_tab = tables([(e.mu_slip.x, e.mu_slip.y) for e in p.elements])
+    if p.effects.drag.enabled:  # the viscous drag replaces the constant drag torque
+        el[:, E_FDRAG] = 0.0
     return Coeffs(
         act,
         valve,
         el,
-        tables([(e.mu_slip.x, e.mu_slip.y) for e in p.elements]),
+        mu_tab,
         np.array([fr.ti_s, fr.ni, fr.v0_plus_rad_s, fr.v0_minus_rad_s]),
         mx.k_table,
         dyno_coeffs(p.input_dyno, p.output_dyno),
         mx.g,
         acceleration_map(mx.a_in, mx.a_out, mx.a_el),
+        fx,
+        dr,
+        eta,
+        mu_t,
     )
 
 
@@ -207,4 +287,5 @@ def new_state(n: int, ne: int, dof: int) -> State:
         np.zeros((n, dof)),
         np.zeros((n, dof)),
         np.zeros((n, 2)),
+        np.zeros((n, N_COLUMNS)),
     )

@@ -59,11 +59,13 @@ def kpki(
     k_table: NDArray[F64],
     fv: NDArray[F64],
     h: float,
+    mu_factor: float,
 ) -> None:
     """One explicit-Euler step ``h`` of the coupled kpki loop of one bench (see above).
 
     ``el[k, E_*]`` contact parameters, ``mu[k]`` slip tables, ``loop[L_*]`` settings,
     ``k_table[mask]`` gain matrices; the bench's state and in/outputs ``fv[k, FV_*]``.
+    ``mu_factor`` scales both friction levels (the oil temperature's, 1 on the ideal bench).
     """
     ne = el.shape[0]
     ti, ni = loop[L_TI], loop[L_NI]
@@ -76,7 +78,7 @@ def kpki(
         elif fv[k, FV_MODE] == SLIP and speed < v0m:
             fv[k, FV_MODE] = STICK
         stick = fv[k, FV_MODE] == STICK
-        m = el[k, E_MUS] if stick else interp(mu, k, speed)
+        m = (el[k, E_MUS] if stick else interp(mu, k, speed)) * mu_factor
         fv[k, FV_LIM] = capacity(el[k, E_GEOM], m, fv[k, FV_FN])
         if stick:
             mask |= 1 << k
