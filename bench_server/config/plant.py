@@ -15,6 +15,7 @@ from pydantic import ValidationError
 
 from bench_server.config.checks import actuator_problems
 from bench_server.config.convert import actuator_params
+from bench_server.config.effects import effects_params, shaft_problems
 from bench_server.config.loader import read_toml, validation_error
 from bench_server.config.transmission import TransmissionConfig
 from bench_server.core.errors import ConfigError
@@ -134,6 +135,11 @@ def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -
             f"{cfg.plant.cycle_s:g} s is not a whole number of solver steps of {h:g} s",
         )
     di, do = cfg.dynos.input, cfg.dynos.output
+    if cfg.shafts.enabled:
+        for field, reason in shaft_problems(
+            cfg.shafts, train.reduced_inertia(), di.inertia_kg_m2, do.inertia_kg_m2, h
+        ):
+            raise ConfigError(str(config_path or "<built-in defaults>"), field, reason)
     fr = tc.friction
     return BenchParams(
         train=train,
@@ -153,4 +159,5 @@ def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -
         ),
         h_s=h,
         cycle_s=cfg.plant.cycle_s,
+        effects=effects_params(cfg),
     )

@@ -14,6 +14,14 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
+from bench_server.config.effects import (
+    DragConfig,
+    FrictionCharacteristicConfig,
+    LossesConfig,
+    OilConfig,
+    ShaftsConfig,
+    SupplyConfig,
+)
 from bench_server.config.server import (
     CanConfig,
     ControlConfig,
@@ -218,4 +226,13 @@ class BenchConfig(_Model):
     friction: KpkiConfig = Field(KpkiConfig(), description="kpki friction parameters")
     friction_benchmark: FrictionBenchmarkConfig = Field(
         FrictionBenchmarkConfig(), description="mass-spring friction experiment"
+    )
+
+    oil: OilConfig = Field(OilConfig(), description="oil temperature and viscosity")
+    drag: DragConfig = Field(DragConfig(), description="drag of open elements")
+    losses: LossesConfig = Field(LossesConfig(), description="mesh, spin and pump losses")
+    supply: SupplyConfig = Field(SupplyConfig(), description="hydraulic supply")
+    shafts: ShaftsConfig = Field(ShaftsConfig(), description="shaft compliance")
+    friction_characteristic: FrictionCharacteristicConfig = Field(
+        FrictionCharacteristicConfig(), description="mu(slip, temperature)"
     )

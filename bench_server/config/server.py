@@ -274,9 +274,6 @@ class PlcConfig(_Model):
         0.05, ge=0.0, description="overtorque must last this long to trip (shift peaks do not)"
     )
     max_oil_temperature_c: float = Field(120.0, description="oil temperature interlock (degC)")
-    oil_ambient_c: float = Field(40.0, description="oil temperature at rest (degC)")
-    oil_capacity_j_k: float = Field(20_000.0, gt=0.0, description="heat capacity of the oil")
-    oil_time_constant_s: float = Field(600.0, gt=0.0, description="oil cooling time constant")
     at_speed_tolerance_rad_s: float = Field(2.0, gt=0.0, description="'at speed' status band")
 
 

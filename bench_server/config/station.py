@@ -248,7 +248,6 @@ def station_parts(
         plc=plc_params(cfg),
         start=start_state(cfg),
         catalog=build_catalog(params, tags),
-        oil_ambient_c=cfg.plc.oil_ambient_c,
         intermediate_shaft=cfg.tcu.intermediate_shaft,
         matrix=matrix,
         image=img if image else None,

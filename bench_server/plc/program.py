@@ -33,8 +33,9 @@ the watchdog arms at the first change of the tag (an automation announcing itsel
 stays armed: a bench nobody drives over the fieldbus keeps running, one whose automation
 stops beating stops safely.
 
-Oil temperature is a first-order model driven by the friction losses:
-``dT/dt = (P_loss / C) - (T - T_amb) / tau``.
+The oil temperature is the plant's (its sump model, :mod:`bench_server.plant.models.oil`);
+the PLC passes the automation's conditioning set point ``oil_set_point_c`` on to the bench's
+oil conditioning and trips above ``max_oil_temperature_c``.
 """
 
 from __future__ import annotations
@@ -93,9 +94,6 @@ class PlcParams:
     max_oil_temperature_c: float = 120.0
     heartbeat_timeout_s: float = 1.0
     heartbeat_on_first_change: bool = False
-    oil_ambient_c: float = 40.0
-    oil_capacity_j_k: float = 20_000.0
-    oil_time_constant_s: float = 600.0
     at_speed_tolerance_rad_s: float = 2.0
 
 
@@ -112,6 +110,7 @@ class PlcInputs:
     heartbeat: int = 0
     input_torque_set_nm: float = 0.0
     output_speed_set_rad_s: float = 0.0
+    oil_set_point_c: float = 80.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,7 +132,7 @@ class Plc:
     fault: Fault = Fault.NONE
     speed_sp: float = 0.0
     torque_sp: float = 0.0
-    oil_c: float = 40.0
+    oil_c: float = 80.0
     _last_beat: int | None = None
     _beat_t: float = 0.0
     _prev_reset: bool = False
@@ -222,11 +221,8 @@ class Plc:
         p = self.p
         dt = 0.0 if self._t is None else max(0.0, t_s - self._t)
         self._t = t_s
-        if out is not None:
-            self.oil_c += dt * (
-                out.loss_power_w / p.oil_capacity_j_k
-                - (self.oil_c - p.oil_ambient_c) / p.oil_time_constant_s
-            )
+        if out is not None:  # the plant's sump temperature (plant/models/oil.py)
+            self.oil_c = out.oil_temperature_c
         if self._last_beat is None or cmd.heartbeat != self._last_beat:
             self._watching = self._last_beat is not None or bool(self._watching)
             self._last_beat = cmd.heartbeat

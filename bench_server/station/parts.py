@@ -92,7 +92,6 @@ class StationParts:
     plc: PlcParams
     start: StartState
     catalog: Catalog
-    oil_ambient_c: float = 40.0
     intermediate_shaft: str = ""
     matrix: Matrix | None = None
     image: ProcessImage | None = None

@@ -80,7 +80,7 @@ class Station:
         self._w_int = p.train.shaft_names.index(parts.intermediate_shaft)
         # the manual command source until CAN command frames arrive (no timeout before them)
         self.tcu.manual(TcuCommand(self.gear_pressures(st.gear), st.pump_on))
-        self.plc = Plc(parts.plc, oil_c=parts.oil_ambient_c)
+        self.plc = Plc(parts.plc, oil_c=p.effects.oil.initial_c)
         # the bench starts in the [start] state: powered, guard closed, drives as configured
         self.plc_in = PlcInputs(
             power_on=True,
@@ -89,7 +89,9 @@ class Station:
             drives_enable=st.drives_enabled,
             input_torque_set_nm=st.input_torque_nm,
             output_speed_set_rad_s=st.output_speed_rad_s,
+            oil_set_point_c=p.effects.oil.set_point_c,
         )
+        self._oil_set = p.effects.oil.set_point_c
         po = self.plc.start(0.0, self.plc_in)
         self.inputs = PlantInputs(
             (0.0,) * len(names),
@@ -301,6 +303,9 @@ class Station:
                     int(values.get("eol_mode", 1.0)),
                 )
         po = self.plc.scan(t, self.plc_in, self.last)
+        if self.plc_in.oil_set_point_c != self._oil_set:  # the bench's oil conditioning
+            self._oil_set = self.plc_in.oil_set_point_c
+            self.plant.set_oil_set_point(self._oil_set)
         valves, pump = self.tcu.step(t, command, tcu_view)
         self.inputs = PlantInputs(
             valves,

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 from bench_server.config.station import station_parts
 from bench_server.core.errors import BenchError, BenchValueError
 from bench_server.plant.kernel import BatchBench
+from bench_server.plant.models.effects import X_TSET
 from bench_server.station import Station
 from bench_server.sweep.overlap import OverlapUpshift, defects_of
 
@@ -38,6 +39,13 @@ class _Row:
         # one unit under test for the whole sweep: every row asks for the same elements
         if params.elements != self.batch.params.elements:
             self.batch.set_params(params)
+
+    def set_oil_set_point(self, t_c: float) -> None:
+        # one oil conditioning for the whole batch: a sweep's rows cannot differ in it
+        if t_c != self.batch.coeffs.fx[X_TSET]:
+            if self.batch.n > 1:
+                raise BenchError("a sweep's benches share one oil set point")
+            self.batch.set_oil_set_point(t_c)
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         raise BenchError("a sweep's plants are stepped together by run_chunk")

@@ -17,7 +17,7 @@ def plant(
     w_out: float = 100.0,
     t_in: float = 50.0,
     t_out: float = 50.0,
-    loss: float = 0.0,
+    oil: float = 80.0,
 ) -> PlantOutputs:
     return PlantOutputs(
         0.0,
@@ -30,8 +30,9 @@ def plant(
         ("S1",) * 6,
         (0.0,) * 6,
         (0.0,) * 6,
-        loss,
         0.0,
+        0.0,
+        oil,
     )
 
 
@@ -218,10 +219,10 @@ def test_estop_latches_and_needs_a_reset() -> None:
 def test_oil_temperature_model_and_interlock() -> None:
     c = Clock()
     plc, cmd = running(c)
-    plc.p = replace(plc.p, oil_capacity_j_k=100.0)  # a tiny sump heats fast
-    c.scan(plc, cmd, plant(loss=5000.0), n=1000)  # +50 K/s for 1 s: 40 -> ~90 C
+    for t in (40.0, 90.0, 119.9):  # the plant's sump warming up
+        c.scan(plc, cmd, plant(oil=t), n=10)
     assert plc.mode == Mode.RUNNING
-    c.scan(plc, cmd, plant(loss=5000.0), n=1000)  # another second: past 120 C
+    c.scan(plc, cmd, plant(oil=120.5))  # past the 120 C interlock
     assert plc.fault == Fault.OIL_TEMPERATURE
     assert plc.oil_c > plc.p.max_oil_temperature_c
 

@@ -32,11 +32,15 @@ DT = 1.0 / 256  # scan period: binary, so t and the ramp steps add up exactly
 
 
 def plant(
-    w_in: float = 10.0, w_out: float = 8.0, t_in: float = 20.0, t_out: float = 30.0, loss: float = 0
+    w_in: float = 10.0,
+    w_out: float = 8.0,
+    t_in: float = 20.0,
+    t_out: float = 30.0,
+    oil: float = 80.0,
 ) -> PlantOutputs:
     return PlantOutputs(
         0.0, (0.0,) * 8, w_in, w_out, t_in, t_out, (0.0,) * 6, ("S1",) * 6, (0.0,) * 6,
-        (0.0,) * 6, loss, 0.0,
+        (0.0,) * 6, 0.0, 0.0, oil,
     )  # fmt: skip
 
 
@@ -196,35 +200,22 @@ def test_a_value_at_the_limit_runs_beyond_it_trips(field: str, limit: str, fault
 
 
 def test_oil_at_its_limit_runs_beyond_it_trips() -> None:
-    # steady state of dT/dt = P/C - (T - T_amb)/tau is T_amb + P*tau/C = 40 + 1000*80/1000
-    p = PlcParams(oil_capacity_j_k=1000.0, oil_time_constant_s=80.0, max_oil_temperature_c=120.0)
+    p = PlcParams(max_oil_temperature_c=120.0)
     b = running_at(8.0, p)
-    b.plc.oil_c = 120.0
-    b.scan(plant(loss=1000.0), n=50)
+    b.scan(plant(oil=120.0), n=50)
     assert b.plc.oil_c == 120.0
     assert (b.plc.mode, b.plc.fault) == (Mode.RUNNING, Fault.NONE)
-    b.scan(plant(loss=1001.0))
+    b.scan(plant(oil=math.nextafter(120.0, math.inf)))
     assert b.plc.oil_c > 120.0
     assert b.plc.fault == Fault.OIL_TEMPERATURE
 
 
-def test_oil_model_one_step_heating_and_cooling() -> None:
-    p = PlcParams()
-    b = running_at(8.0, p)
-    b.plc.oil_c = 100.0
-    b.scan(plant(loss=0.0))
-    cooled = 100.0 - DT * (100.0 - p.oil_ambient_c) / p.oil_time_constant_s
-    assert b.plc.oil_c == pytest.approx(cooled, rel=1e-12)
-    assert b.plc.oil_c < 100.0  # above ambient without losses: it cools
-    b.plc.oil_c = 40.0
-    b.scan(plant(loss=2000.0))
-    assert b.plc.oil_c == pytest.approx(40.0 + DT * 2000.0 / p.oil_capacity_j_k, rel=1e-12)
-
-
-def test_the_first_scan_has_no_elapsed_time() -> None:
-    plc = Plc()
-    plc.scan(100.0, PlcInputs(), plant(loss=1e9))  # the sump would boil in any finite time
-    assert plc.oil_c == 40.0
+def test_the_plc_reads_the_plants_oil_temperature_every_scan() -> None:
+    b = running_at(8.0, PlcParams())
+    for t in (20.0, 95.5, 61.25):
+        b.scan(plant(oil=t))
+        assert b.plc.oil_c == t
+        assert b.plc.values(b.cmd, plant(oil=t))["oil_temperature_c"] == t
 
 
 # -- safe stop -----------------------------------------------------------------------
