@@ -83,6 +83,15 @@ def _cmd_ratios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_drag(args: argparse.Namespace) -> int:
+    from bench_server.experiments import drag, figures
+
+    result, curves = drag.run(plant_params(args))
+    with_figures(args, result, lambda out: figures.drag_figure(curves, drag.SPEEDS, out))
+    _emit(result, args.json)
+    return 0
+
+
 def _taus(text: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) / 1e3 for v in text.split(",") if v.strip())
@@ -133,6 +142,9 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     ra = exp_sub.add_parser("ratios", help="Table 2: static and dynamic ratio per gear")
     common(ra)
     ra.set_defaults(func=_cmd_ratios)
+    dr = exp_sub.add_parser("drag", help="drag of open elements at 40/80 degC; drag test")
+    common(dr)
+    dr.set_defaults(func=_cmd_drag)
     ov = exp_sub.add_parser("overlap-shift", help="overlapping upshift, sleep-time study (Sec. 3)")
     common(ov)
     ov.add_argument(

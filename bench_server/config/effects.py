@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
     from bench_server.config.schema import BenchConfig
 
-ON = False  # the effects' default; configs/paper.toml switches them off explicitly
+ON = True  # the effects' default; configs/paper.toml switches them off explicitly
 
 
 class _Model(BaseModel):

@@ -167,3 +167,15 @@ def timing_figure(header: LogHeader, recs: NDArray[Any], out: Path) -> list[Path
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
     return [out]
+
+
+def drag_figure(curves: dict[str, NDArray[np.float64]], speeds: Any, out: Path) -> list[Path]:
+    """Drag torque of every element over slip speed, one line per element and temperature."""
+    fig = _figure(1, 1, (8.0, 5.0))
+    ax = fig.axes[0]
+    for label, y in curves.items():
+        ax.plot(speeds, y, marker="o", ms=3, label=label, ls="--" if " 40 " in label else "-")
+    ax.set_xlabel("slip speed / (rad/s)")
+    ax.set_ylabel("drag torque / N*m")
+    ax.legend(fontsize=7, ncol=2)
+    return [_save(fig, out, "drag.png")]

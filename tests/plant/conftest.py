@@ -7,6 +7,7 @@ import pytest
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
 from tests.helpers import scopes
+from tests.helpers.configs import PAPER
 
 if TYPE_CHECKING:
     from bench_server.plant.bench import BenchParams
@@ -14,4 +15,11 @@ if TYPE_CHECKING:
 
 @pytest.fixture(scope=scopes.session)
 def bench_params() -> BenchParams:
+    """The paper's ideal bench (the tests of the paper's models)."""
+    return load_bench_params(load_config(PAPER), PAPER)
+
+
+@pytest.fixture(scope=scopes.session)
+def real_params() -> BenchParams:
+    """The default bench: every non-ideal effect on."""
     return load_bench_params(load_config())
