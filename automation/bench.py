@@ -106,6 +106,21 @@ class Plc:
         """Input machine torque set point."""
         self._f32(3, nm)
 
+    def oil_set_point(self, c: float) -> None:
+        """Oil conditioning set point (degC; int16, 0.1 degC)."""
+        self._call("write_register", 5, round(c * 10.0) & 0xFFFF)
+
+    def oil_c(self) -> float:
+        """Oil temperature (degC; int16, 0.1 degC)."""
+        raw = self._call("read_input_registers", 8, count=1).registers[0]
+        return (raw - 0x10000 if raw & 0x8000 else raw) / 10.0
+
+    def line_pressure_bar(self) -> float:
+        """Line pressure at the transmission's test port (bar)."""
+        regs = self._call("read_input_registers", 26, count=2).registers
+        value: float = struct.unpack(">f", struct.pack(">HH", regs[0], regs[1]))[0]
+        return value
+
     def actuals(self) -> PlcActuals:
         """Read speeds, torques, status, fault, mode and the clutch pressures."""
         regs = self._call("read_input_registers", 0, count=24).registers

@@ -110,6 +110,34 @@ class SpeedSensors(_M):
     max_age_s: float = 0.5
 
 
+class OilCheck(_M):
+    """Oil temperature precondition: the conditioning's set point and the window to wait for."""
+
+    set_point_c: float = 80.0
+    window_c: tuple[float, float] = (75.0, 85.0)
+    timeout_s: float = 30.0
+
+
+class DragTest(_M):
+    """Drag torque per gear: input torque 0, output speed-controlled, the losses it takes."""
+
+    input_speed_rad_s: float = 150.0
+    settle_s: float = 1.2
+    sample_s: float = 0.3
+    max_input_torque_nm: dict[str, float] = Field(
+        default_factory=dict, description="gear -> largest input-referred drag torque (N*m)"
+    )
+
+
+class PumpCheck(_M):
+    """The mechanical pump alone (electric pump off) at a low input speed: line pressure."""
+
+    gear: str = "3"
+    input_speed_rad_s: float = 50.0
+    settle_s: float = 1.0
+    min_line_bar: float = 15.0
+
+
 class Plan(_M):
     """A whole test plan."""
 
@@ -128,6 +156,9 @@ class Plan(_M):
     overlap_upshift: OverlapUpshift
     load_reversal: LoadReversal = LoadReversal()
     speed_sensors: SpeedSensors
+    oil_check: OilCheck = OilCheck()
+    drag_test: DragTest = DragTest()
+    pump_check: PumpCheck = PumpCheck()
 
 
 class PlanError(ValueError):

@@ -11,6 +11,11 @@
 * ``load_reversal``: in a gear at reduced pressure, +T then -T on the input: R_T must hold
   (no element slips; paper 2.3).
 * ``speed_sensors``: the TCU's own speed signals (CAN) against the bench's (Modbus).
+* ``oil_check``: precondition: the oil conditioned to the plan's temperature (Modbus).
+* ``drag_test``: per gear, input torque 0 and the output speed-controlled: the drag torque
+  referred to the input, against a limit per gear.
+* ``pump_check``: electric pump off, input at a low speed: the line pressure the mechanical
+  pump holds.
 """
 
 from __future__ import annotations
@@ -259,13 +264,65 @@ def speed_sensors(b: Bench) -> list[Step]:
     return steps
 
 
+def oil_check(b: Bench) -> list[Step]:
+    """Precondition: the oil conditioned to the plan's temperature before anything is judged."""
+    c = b.plan.oil_check
+    b.plc.oil_set_point(c.set_point_c)
+    lo, hi = c.window_c
+    _wait_for(lambda: lo <= b.plc.oil_c() <= hi, c.timeout_s)
+    return [Step("oil temperature", b.plc.oil_c(), lo, hi, "degC")]
+
+
+def drag_test(b: Bench) -> list[Step]:
+    """Per gear: input torque 0, output turned so the input runs at speed; the drag it takes.
+
+    The output machine's torque carries every loss; referred to the input (-T_out / R) it is
+    what a speed-controlled input machine would measure.
+    """
+    c = b.plan.drag_test
+    b.plc.input_torque(0.0)
+    steps = []
+    for g, limit in c.max_input_torque_nm.items():
+        ratio = b.plan.ratios[g]
+        b.tcu.gear(g, b.plan.init.hold_bar)
+        b.plc.output_speed(c.input_speed_rad_s / ratio)
+        b.wait(c.settle_s)
+        t_out = statistics.fmean(a.t_out_nm for a in b.sample(c.sample_s))
+        steps.append(Step(f"gear {g} drag torque", -t_out / ratio, None, limit, "N*m"))
+    b.plc.output_speed(b.plan.init.output_speed_rad_s)
+    b.plc.input_torque(b.plan.init.input_torque_nm)
+    b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
+    b.wait(b.plan.init.settle_s)
+    return steps
+
+
+def pump_check(b: Bench) -> list[Step]:
+    """The mechanical pump alone at a low input speed must hold the line pressure."""
+    c = b.plan.pump_check
+    b.tcu.gear(c.gear, b.plan.init.hold_bar)
+    b.plc.input_torque(0.0)
+    b.plc.output_speed(c.input_speed_rad_s / b.plan.ratios[c.gear])
+    b.wait(c.settle_s)
+    b.plc.set("pump_on", False)  # the electric pump: the bench's pump command
+    b.wait(c.settle_s)
+    line = b.plc.line_pressure_bar()
+    b.plc.set("pump_on", True)
+    b.plc.output_speed(b.plan.init.output_speed_rad_s)
+    b.plc.input_torque(b.plan.init.input_torque_nm)
+    b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
+    b.wait(b.plan.init.settle_s)
+    return [Step(f"line pressure, mechanical pump at {c.input_speed_rad_s:g} rad/s", line,
+                 c.min_line_bar, None, "bar")]  # fmt: skip
+
+
 def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
     """Run the named procedures in order; a procedure that raises records the error."""
     out: list[Procedure] = []
     gear_pass: tuple[list[Step], list[Step]] | None = None
     table: dict[str, Callable[[Bench], list[Step]]] = {
         "init": init, "plateau_check": plateau_check, "overlap_upshift": overlap_upshift,
-        "load_reversal": load_reversal, "speed_sensors": speed_sensors,
+        "load_reversal": load_reversal, "speed_sensors": speed_sensors, "oil_check": oil_check,
+        "drag_test": drag_test, "pump_check": pump_check,
     }  # fmt: skip
     for name in names:
         t0 = time.monotonic()

@@ -15,6 +15,10 @@ leaking_actuator         0.75       the valve's target pressures scale by ``fact
                                     actuator never reaches the commanded p_set
 speed_sensor_dropout     --         the named sensor (``input``, ``output``, ``intermediate``)
                                     reads 0 for the TCU and the PLC; the plant is unchanged
+dragging_clutch          0.25       the element's clearance scales by ``factor``: its drag
+                                    rises by ``1/factor`` (needs ``[drag]``)
+worn_pump                0.5        ``element = "pump"``: the mechanical pump's volumetric
+                                    efficiency scales by ``factor`` (needs ``[supply]``)
 =======================  =========  =========================================================
 """
 
@@ -39,6 +43,8 @@ KINDS: dict[str, float | None] = {
     "slow_fill": 2.0,
     "leaking_actuator": 0.75,
     "speed_sensor_dropout": None,
+    "dragging_clutch": 0.25,
+    "worn_pump": 0.5,
 }
 SENSORS = ("input", "output", "intermediate")
 
@@ -72,7 +78,10 @@ class Defect:
             if self.factor is not None:
                 raise BenchValueError("speed_sensor_dropout takes no factor")
             return self
-        if self.element not in element_names:
+        if self.kind == "worn_pump":
+            if self.element != "pump":
+                raise BenchValueError(f'worn_pump needs element = "pump", got {self.element!r}')
+        elif self.element not in element_names:
             raise BenchValueError(
                 f"{self.kind} needs a shift element ({', '.join(element_names)}), "
                 f"got {self.element!r}"
@@ -122,10 +131,18 @@ def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
     """
     names = params.train.element_names
     elements = list(params.elements)
+    ef = params.effects
     for d in defects:
         d = d.checked(names)
         if d.kind == "speed_sensor_dropout":
             continue
-        k = _element(d, names)
-        elements[k] = _with(elements[k], d)
-    return replace(params, elements=tuple(elements))
+        assert d.factor is not None
+        if d.kind == "dragging_clutch":
+            gaps = {**ef.drag.clearance_factor, d.element: d.factor}
+            ef = replace(ef, drag=replace(ef.drag, clearance_factor=gaps))
+        elif d.kind == "worn_pump":
+            ef = replace(ef, supply=replace(ef.supply, pump_factor=d.factor))
+        else:
+            k = _element(d, names)
+            elements[k] = _with(elements[k], d)
+    return replace(params, elements=tuple(elements), effects=ef)

@@ -40,6 +40,9 @@ def plant_value_names(params: BenchParams) -> dict[str, tuple[str, int]]:
     out: dict[str, tuple[str, int]] = {
         "loss_power_w": ("loss_power_w", -1),
         "sim_time_s": ("t_s", -1),
+        "line_pressure_bar": ("line_pressure_bar", -1),
+        "dyno_speed_rad_s.input": ("w_dyno_in_rad_s", -1),
+        "dyno_speed_rad_s.output": ("w_dyno_out_rad_s", -1),
     }
     for i, el in enumerate(tr.element_names):
         out[f"pressure_bar.{el}"] = ("pressures_bar", i)

@@ -254,3 +254,22 @@ def test_kernel_with_every_effect_is_the_uncompiled_reference_bit_for_bit(
         assert f.step(u) == r.step(u)
     for name in f.state._fields:
         assert np.array_equal(getattr(f.state, name), getattr(r.state, name)), name
+
+
+# -- defects of the effects ----------------------------------------------------------
+
+
+def test_dragging_clutch_and_worn_pump_change_only_their_parameter(real_params: BenchParams) -> None:
+    from bench_server.plant.defects import Defect, apply
+
+    p = apply(real_params, [Defect("dragging_clutch", "K81"), Defect("worn_pump", "pump", 0.4)])
+    k = p.train.element_names.index("K81")
+    _, dr0, _, _ = pack_effects(real_params)
+    fx, dr, _, _ = pack_effects(p)
+    assert dr[k, c.D_VISC] == pytest.approx(4.0 * dr0[k, c.D_VISC], rel=1e-15)
+    others = [j for j in range(len(p.elements)) if j != k]
+    assert np.array_equal(dr[others], dr0[others])
+    assert fx[c.X_ETAV] == pytest.approx(0.4 * real_params.effects.supply.volumetric_efficiency)
+    assert p.elements == real_params.elements
+    with pytest.raises(ValueError, match='worn_pump needs element = "pump", got \'K81\''):
+        apply(real_params, [Defect("worn_pump", "K81")])

@@ -55,7 +55,7 @@ def drag_torque(visc: float, rho_nu: float, y: float, w_c: float, k: float) -> f
     t = rho_nu * visc * y
     ay = abs(y)
     if ay > w_c:
-        t *= (w_c / ay) ** k
+        t *= w_c / ay if k == 1.0 else (w_c / ay) ** k
     return float(t)
 
 
