@@ -79,7 +79,7 @@ class PlateauCheck(_M):
 
 
 class OverlapUpshift(_M):
-    """Overlapping upshift (UDS routine 0x0201) and its synchronisation time."""
+    """Overlapping upshift (UDS routine 0x0201): synchronisation time and strain limits."""
 
     from_gear: str = "3"
     to_gear: str = "4"
@@ -87,6 +87,10 @@ class OverlapUpshift(_M):
     sync_time_ms: tuple[float, float]
     max_torque_dip_nm: float
     max_torque_peak_nm: float
+    #: the off-going element's strain: how long it holds while the on-coming one presses
+    max_tie_up_ms: float
+    #: the on-coming element presses its discs at or above this (automation/strain.py)
+    tie_up_contact_bar: float = Field(1.7, gt=0.0)
 
 
 class LoadReversal(_M):

@@ -7,7 +7,8 @@
   against the design ratio, and every engaged element's measured pressure against the command.
 * ``plateau_check``: UDS routine 0x0202 per element (slow pressure ramp in the TCU): apply and
   release plateau levels against limits (paper 2.1).
-* ``overlap_upshift``: UDS routine 0x0201 with sleep time tau (paper 3): synchronisation time.
+* ``overlap_upshift``: UDS routine 0x0201 with sleep time tau (paper 3): synchronisation time,
+  output-torque strain and the off-going element's tie-up time (``automation.strain``).
 * ``load_reversal``: in a gear at reduced pressure, +T then -T on the input: R_T must hold
   (no element slips; paper 2.3).
 * ``speed_sensors``: the TCU's own speed signals (CAN) against the bench's (Modbus).
@@ -23,6 +24,7 @@ from typing import TYPE_CHECKING
 
 from automation.bench import BenchError
 from automation.report import Procedure, Step
+from automation.strain import TieUp
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -177,14 +179,18 @@ def overlap_upshift(b: Bench) -> list[Step]:
     b.wait(1.0)
     before = b.plc.actuals().t_out_nm
     torques: list[float] = []
+    (on,) = set(b.plan.gears[c.to_gear]) - set(b.plan.gears[c.from_gear])
+    tie = TieUp(b.plan.ratios[c.from_gear], c.tie_up_contact_bar)
     done = threading.Event()
 
-    def watch() -> None:  # the output shaft's torque during the shift: the drivetrain's strain
+    def watch() -> None:  # the drivetrain's strain: output torque, tie-up (speeds, pressure)
         while not done.is_set():
             try:
-                torques.append(b.plc.actuals().t_out_nm)
+                a = b.plc.actuals()
             except BenchError:
                 return
+            torques.append(a.t_out_nm)
+            tie.add(time.monotonic(), a.w_in_rad_s, a.w_out_rad_s, a.pressures_bar[on])
             time.sleep(0.005)
 
     watcher = threading.Thread(target=watch, name="strain", daemon=True)
@@ -214,6 +220,8 @@ def overlap_upshift(b: Bench) -> list[Step]:
              None, c.max_torque_dip_nm, "N*m"),
         Step("output torque peak", max(torques) - before if torques else None,
              None, c.max_torque_peak_nm, "N*m"),
+        # the off-going element held the from-gear while the on-coming one pressed
+        Step("off-going tie-up time", tie.ms if torques else None, None, c.max_tie_up_ms, "ms"),
     ]  # fmt: skip
 
 

@@ -121,7 +121,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "--param", action="append", default=[], metavar="NAME=SPEC",
         help="parameter and values: start:stop:step, a,b,c or one value; repeat for a grid. "
         "Names: tau (ms), input_torque (N*m), speed (rad/s), hold_bar, settle_s, duration_s, "
-        "sync_time_min_ms, sync_time_max_ms, max_torque_dip_nm, max_torque_peak_nm",
+        "sync_time_min_ms, sync_time_max_ms, max_torque_dip_nm, max_torque_peak_nm, "
+        "max_tie_up_ms, tie_up_contact_bar",
     )  # fmt: skip
     sw.add_argument("--shift", default="3-4", metavar="FROM-TO", help="single-swap shift (3-4)")
     sw.add_argument("--out", metavar="DIR", required=True, help="results.csv, figures, summary")

@@ -17,13 +17,16 @@ Per variant (at least ``duration_s`` simulated, more if the steps need it, at mo
 3. the output torque before the shift; UDS 10 03, 27 01/02 (key = seed XOR key mask),
    31 01 0201 (from, to, tau);
 4. every cycle until the routine's final answer: the output torque's minimum and maximum, the
-   friction work of C1 and C2;
+   friction work of C1 and C2, the tie-up time (``automation.strain.TieUp``: C1 holds the
+   from-gear's ratio while C2's pressure is at or above ``tie_up_contact_bar``);
 5. the final answer: status and synchronisation time; UDS 10 01 (the TCU takes its elements
    back) and the to-gear at ``hold_bar``; ``after_s`` (0.5 s, the automation's wait).
 
 Verdicts (as the plan's ``[overlap_upshift]``): synchronised; synchronisation time within
 [``sync_time_min_ms``, ``sync_time_max_ms``]; dip = before - min <= ``max_torque_dip_nm``;
-peak = max - before <= ``max_torque_peak_nm``; and the PLC RUNNING without a fault when the
+peak = max - before <= ``max_torque_peak_nm``; tie-up time <= ``max_tie_up_ms`` (measured
+from the speeds and C2's pressure with the automation's own :class:`~automation.strain.TieUp`,
+so the two cannot drift apart); and the PLC RUNNING without a fault when the
 routine starts and at the end (the automation's init checks the mode; a trip during the
 shift is a failed test).  The automation samples the torque over
 Modbus every ~5 ms, this procedure every cycle: near a limit its dip and peak can be a little
@@ -36,6 +39,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from automation.strain import TieUp
 from bench_server.plc.program import Fault, Mode
 
 if TYPE_CHECKING:
@@ -54,6 +58,8 @@ PARAMS: dict[str, tuple[float, float, float]] = {
     "sync_time_max_ms": (700.0, 0.0, 65535.0),
     "max_torque_dip_nm": (250.0, 0.0, 1e5),
     "max_torque_peak_nm": (900.0, 0.0, 1e5),
+    "max_tie_up_ms": (8.0, 0.0, 1e5),
+    "tie_up_contact_bar": (1.7, 0.01, 16.0),
 }
 ALIASES = {"tau": "tau_ms", "input_torque": "input_torque_nm", "speed": "output_speed_rad_s"}
 #: parameters that must be whole numbers (they travel as integers in the UDS record)
@@ -84,9 +90,10 @@ def defects_of(variant: dict[str, float]) -> dict[str, float]:
 #: CSV columns of a result, in order
 COLUMNS = (
     "variant", *PARAMS, "status", "synchronised", "sync_time_ms", "torque_before_nm",
-    "torque_dip_nm", "torque_peak_nm", "energy_c1_j", "energy_c2_j", "plc_mode", "fault_code",
+    "torque_dip_nm", "torque_peak_nm", "tie_up_ms", "energy_c1_j", "energy_c2_j", "plc_mode",
+    "fault_code",
     "shift_start_s", "simulated_s", "pass_synchronised", "pass_sync_time", "pass_torque_dip",
-    "pass_torque_peak", "pass_plc_running", "verdict", "error",
+    "pass_torque_peak", "pass_tie_up", "pass_plc_running", "verdict", "failed", "error",
 )  # fmt: skip
 
 
@@ -116,6 +123,7 @@ class OverlapUpshift:
     t_phase_s: float = 0.0  # when the present phase began
     t_shift_s: float = 0.0
     plc_ok_at_shift: bool = False
+    tie: TieUp | None = None
     trace: list[tuple[float, ...]] = field(default_factory=list)
     _c: tuple[int, int] = (0, 0)
     _beat_s: float = 0.0
@@ -142,6 +150,8 @@ class OverlapUpshift:
         names = s.params.train.element_names
         if len(off) == 1 and len(on) == 1:
             self._c = (names.index(off.pop()), names.index(on.pop()))
+        ratio = float(gears[self.from_gear].ratio)
+        self.tie = TieUp(ratio, v["tie_up_contact_bar"])
 
     def _gear(self, s: Station, gear: str) -> None:
         els = s.params.train.gears[gear].elements
@@ -237,6 +247,8 @@ class OverlapUpshift:
         dt = s.params.cycle_s
         self.e_c1_j += abs(out.element_torque_nm[i1] * out.slip_rad_s[i1]) * dt
         self.e_c2_j += abs(out.element_torque_nm[i2] * out.slip_rad_s[i2]) * dt
+        if self.tie is not None:
+            self.tie.add(s.t_s, out.w_in_rad_s, out.w_out_rad_s, out.pressures_bar[i2])
         if self.keep_trace:
             self.trace.append(
                 (s.t_s - self.t_shift_s, out.pressures_bar[i1], out.pressures_bar[i2], t,
@@ -274,12 +286,14 @@ class OverlapUpshift:
         measured = self.t_min_nm != float("inf")
         dip = self.before_nm - self.t_min_nm if measured else None
         peak = self.t_max_nm - self.before_nm if measured else None
+        tie = self.tie.ms if measured and self.tie is not None else None
         checks = {
             "pass_synchronised": synced,
             "pass_sync_time": sync is not None
             and v["sync_time_min_ms"] <= sync <= v["sync_time_max_ms"],
             "pass_torque_dip": dip is not None and dip <= v["max_torque_dip_nm"],
             "pass_torque_peak": peak is not None and peak <= v["max_torque_peak_nm"],
+            "pass_tie_up": tie is not None and tie <= v["max_tie_up_ms"],
             "pass_plc_running": self.plc_ok_at_shift and self._plc_ok(s),
         }
         return {
@@ -291,6 +305,7 @@ class OverlapUpshift:
             "torque_before_nm": self.before_nm,
             "torque_dip_nm": dip,
             "torque_peak_nm": peak,
+            "tie_up_ms": tie,
             "energy_c1_j": self.e_c1_j,
             "energy_c2_j": self.e_c2_j,
             "plc_mode": int(s.plc_state()[0]),
@@ -299,5 +314,6 @@ class OverlapUpshift:
             "simulated_s": round(s.t_s, 9),
             **checks,
             "verdict": "pass" if all(checks.values()) and not self.error else "fail",
+            "failed": " ".join(k.removeprefix("pass_") for k, ok in checks.items() if not ok),
             "error": self.error,
         }

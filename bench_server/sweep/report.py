@@ -2,7 +2,8 @@
 
 ``sweep.png`` plots the figures of merit over the first varied parameter (one line per value
 of the second, if any; at most 8): synchronisation time, output-torque dip and peak with
-their limits, and the friction work of C1 and C2 -- the tau study of paper section 3.
+their limits, the off-going element's tie-up time with its limit, and the friction work of C1
+and C2 -- the tau study of paper section 3.
 ``traces.png`` shows the traced variants over time like paper Figs. 14 and 15: C1/C2
 pressures, input speed, output torque, C1/C2 torques.
 """
@@ -78,17 +79,18 @@ def figures(rows: list[dict[str, Any]], varied: tuple[str, ...], out: Path) -> l
 
         (ln,) = ax_s.plot(xs, col("sync_time_ms"), ".-", label=label or None)
         c = ln.get_color()
+        ax_s.plot(xs, col("tie_up_ms"), "x--", color=c, label=f"tie-up {label}".strip())
         ax_d.plot(xs, col("torque_dip_nm"), ".-", color=c, label=f"dip {label}".strip())
         ax_d.plot(xs, col("torque_peak_nm"), "x--", color=c, label=f"peak {label}".strip())
         ax_e.plot(xs, col("energy_c1_j"), ".-", color=c, label=f"C1 {label}".strip())
         ax_e.plot(xs, col("energy_c2_j"), "x--", color=c, label=f"C2 {label}".strip())
         ax_v.plot(xs, [1.0 if r["verdict"] == "pass" else 0.0 for r in grp], ".-", color=c)
     r0 = rows[0]
-    for lim in ("sync_time_min_ms", "sync_time_max_ms"):
+    for lim in ("sync_time_min_ms", "sync_time_max_ms", "max_tie_up_ms"):
         ax_s.axhline(float(r0[lim]), color="grey", lw=0.8, ls=":")
     for lim in ("max_torque_dip_nm", "max_torque_peak_nm"):
         ax_d.axhline(float(r0[lim]), color="grey", lw=0.8, ls=":")
-    ax_s.set_title("synchronisation time (limits dotted)")
+    ax_s.set_title("sync time (solid), C1 tie-up time (dashed); limits dotted")
     ax_s.set_ylabel("t / ms")
     ax_d.set_title("output torque dip (solid) and peak (dashed) vs before")
     ax_d.set_ylabel("T / (N m)")

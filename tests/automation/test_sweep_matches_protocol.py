@@ -24,7 +24,9 @@ if TYPE_CHECKING:
 
 DIP_LIMIT = 200.0
 TAUS = (150, 250, 800)
-STEPS = ("pass_synchronised", "pass_sync_time", "pass_torque_dip", "pass_torque_peak")
+STEPS = (
+    "pass_synchronised", "pass_sync_time", "pass_torque_dip", "pass_torque_peak", "pass_tie_up",
+)  # fmt: skip
 #: the routine answers its sync time in whole ms from its own cycle count; the two benches
 #: reach the shift's operating point by different paths (reset vs init ramps), so the state
 #: at the routine start differs in its last digits -- a few cycles, not tens

@@ -212,6 +212,8 @@ def test_defaults_are_the_smoke_plans() -> None:
     assert [d["sync_time_min_ms"], d["sync_time_max_ms"]] == ou["sync_time_ms"]
     assert d["max_torque_dip_nm"] == ou["max_torque_dip_nm"]
     assert d["max_torque_peak_nm"] == ou["max_torque_peak_nm"]
+    assert d["max_tie_up_ms"] == ou["max_tie_up_ms"]
+    assert d["tie_up_contact_bar"] == ou["tie_up_contact_bar"]
     assert (ou["from_gear"], ou["to_gear"]) == (Shift().from_gear, Shift().to_gear)
 
 

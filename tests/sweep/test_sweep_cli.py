@@ -184,7 +184,7 @@ def test_a_failing_variant_keeps_its_chunk(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(OverlapUpshift, "after_cycle", diverge)
     cfg = load_config(None)
     rows = run_chunk(cfg, load_bench_params(cfg, None), Shift(),
-                     [(i, {"tau_ms": t}) for i, t in enumerate((100.0, 200.0, 300.0))])  # fmt: skip
+                     [(i, {"tau_ms": t}) for i, t in enumerate((100.0, 200.0, 250.0))])  # fmt: skip
     assert rows[1]["error"] == "FloatingPointError: plant state not finite"
     assert rows[1]["verdict"] == "fail"
     assert [rows[0]["error"], rows[2]["error"]] == ["", ""]
