@@ -191,7 +191,7 @@ def overlap_upshift(b: Bench) -> list[Step]:
                 return
             torques.append(a.t_out_nm)
             tie.add(time.monotonic(), a.w_in_rad_s, a.w_out_rad_s, a.pressures_bar[on])
-            time.sleep(0.005)
+            time.sleep(0.001)  # ~2 ms per sample: the tie-up is measured to one interval
 
     watcher = threading.Thread(target=watch, name="strain", daemon=True)
     with b.tcu.uds() as client:

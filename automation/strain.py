@@ -12,13 +12,13 @@ nor its slip is a bench signal, but both conditions are:
   is at or above ``contact_bar``, above the pressure its piston strokes at (the apply plateau
   that ``plateau_check`` measures: 1.437 bar on the good unit).
 
-The tie-up time is the time both hold: the sum of the intervals between consecutive samples
-that both satisfy them.  A lone sample (the ratio passing through the from-gear's value while
-C2 pulls the flared input speed down) adds nothing, so the figure does not depend on the
-sampling period beyond one period at either end.
-
-The automation (``automation.procedures.overlap_upshift``, Modbus every ~5 ms) and the
-in-process sweep (``bench_server.sweep.overlap``, every 1 ms cycle) both measure it with
+The tie-up time is the time both hold: per run of consecutive tied samples, from its first
+sample to the first sample after it (each tied sample stands for the interval up to the next
+one).  A run of one sample adds nothing: it is the ratio passing through the from-gear's value
+while C2 pulls a flared input speed down, not a hold.  The figure is within one sampling
+interval of the truth, so the sampler must be fast against the limit: the automation
+(``automation.procedures.overlap_upshift``) reads Modbus every ~2 ms during the routine, the
+in-process sweep (``bench_server.sweep.overlap``) takes every 1 ms cycle.  Both measure with
 :class:`TieUp`: one definition.
 """
 
@@ -38,8 +38,9 @@ class TieUp:
 
     ratio_from: float  #: design ratio w_in / w_out of the from-gear
     contact_bar: float  #: the on-coming element presses its discs at or above this
-    seconds: float = 0.0
-    _tied_at: float | None = None  # time of the previous sample, if it was tied
+    seconds: float = 0.0  #: closed runs
+    _run: tuple[float, int] | None = None  # the open run: its first sample's time, its samples
+    _last_s: float = 0.0
 
     def tied(self, w_in_rad_s: float, w_out_rad_s: float, p_on_bar: float) -> bool:
         """Tell whether one sample is a tie-up: C1 holds the from-gear and C2 presses."""
@@ -49,14 +50,21 @@ class TieUp:
 
     def add(self, t_s: float, w_in_rad_s: float, w_out_rad_s: float, p_on_bar: float) -> None:
         """Take one sample at time ``t_s`` (any clock, increasing)."""
+        self._last_s = t_s
+        run = self._run
         if self.tied(w_in_rad_s, w_out_rad_s, p_on_bar):
-            if self._tied_at is not None:
-                self.seconds += t_s - self._tied_at
-            self._tied_at = t_s
-        else:
-            self._tied_at = None
+            self._run = (t_s, 1) if run is None else (run[0], run[1] + 1)
+            return
+        if run is not None and run[1] >= 2:
+            self.seconds += t_s - run[0]
+        self._run = None
 
     @property
     def ms(self) -> float:
-        """The tie-up time so far in ms (to 1 ns: sums of clock steps carry rounding)."""
-        return round(self.seconds * 1e3, 6)
+        """The tie-up time so far in ms (to 1 ns: sums of clock steps carry rounding).
+
+        A run still open counts up to its last sample.
+        """
+        run = self._run
+        open_s = self._last_s - run[0] if run is not None and run[1] >= 2 else 0.0
+        return round((self.seconds + open_s) * 1e3, 6)

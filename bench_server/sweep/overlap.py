@@ -26,11 +26,11 @@ Verdicts (as the plan's ``[overlap_upshift]``): synchronised; synchronisation ti
 [``sync_time_min_ms``, ``sync_time_max_ms``]; dip = before - min <= ``max_torque_dip_nm``;
 peak = max - before <= ``max_torque_peak_nm``; tie-up time <= ``max_tie_up_ms`` (measured
 from the speeds and C2's pressure with the automation's own :class:`~automation.strain.TieUp`,
-so the two cannot drift apart); and the PLC RUNNING without a fault when the
-routine starts and at the end (the automation's init checks the mode; a trip during the
-shift is a failed test).  The automation samples the torque over
-Modbus every ~5 ms, this procedure every cycle: near a limit its dip and peak can be a little
-larger than the automation's.
+so the two cannot drift apart); and the PLC RUNNING without a fault when the routine starts
+and at the end (the automation's init checks the mode; a trip during the shift is a failed
+test).  The row's ``failed`` names the checks that failed.  The automation samples over Modbus
+every ~2 ms, this procedure every cycle: near a limit its dip and peak can be a little larger
+than the automation's, its tie-up time a little different (within one sampling interval).
 """
 
 from __future__ import annotations

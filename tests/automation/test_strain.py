@@ -9,12 +9,17 @@ from automation.strain import TieUp
 R3 = 2.314815
 
 
-def test_consecutive_tied_samples_add_their_intervals() -> None:
+def test_a_run_counts_from_its_first_sample_to_the_next_untied_one() -> None:
     t = TieUp(R3, 1.7)
-    for k in range(11):  # 10 intervals of 5 ms: the ratio held, C2 pressed
+    for k in range(10):  # the ratio held, C2 pressed: 10 samples 5 ms apart
         t.add(0.1 + 0.005 * k, R3 * 100.0, 100.0, 3.0)
-    t.add(0.16, R3 * 90.0, 100.0, 3.0)  # C1 lets go: the ratio falls
+    assert t.ms == pytest.approx(45.0)  # open: up to its last sample
+    t.add(0.15, R3 * 90.0, 100.0, 3.0)  # C1 lets go: the ratio falls
     assert t.ms == pytest.approx(50.0)
+    t.add(0.2, R3 * 100.0, 100.0, 3.0)  # a second run adds to the first
+    t.add(0.202, R3 * 100.0, 100.0, 3.0)
+    t.add(0.203, R3 * 90.0, 100.0, 3.0)
+    assert t.ms == pytest.approx(53.0)
 
 
 def test_a_lone_sample_and_an_unpressed_c2_add_nothing() -> None:

@@ -3,9 +3,10 @@
 The automation's ``overlap_upshift`` runs against ``bench-server run`` over Modbus/TCP and
 socketcand (UDS over ISO-TP), ``bench-server sweep`` runs the same steps in process; for the
 good unit and for a slow-filling K27 (injected live into the server, from ``[uut]`` for the
-sweep), at tau values that pass and that fail, every step's verdict must agree.  The dip
-limit is 200 N*m in both, so that the long sleep fails on it clearly (251 N*m) rather than
-within a newton of the smoke plan's 250.
+sweep), at tau values that pass and that fail (300 ms: on the off-going element's tie-up
+time alone, measured from Modbus samples there and every cycle here), every step's verdict
+must agree.  The dip limit is 200 N*m in both, so that the long sleep fails on it clearly
+(251 N*m) rather than within a newton of the smoke plan's 250.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
     from pathlib import Path
 
 DIP_LIMIT = 200.0
-TAUS = (150, 250, 800)
+TAUS = (150, 250, 300, 800)
 STEPS = (
     "pass_synchronised", "pass_sync_time", "pass_torque_dip", "pass_torque_peak", "pass_tie_up",
 )  # fmt: skip
@@ -111,6 +112,6 @@ def test_in_process_and_protocol_verdicts_agree(
         verdicts.append(s["verdict"])
     # the cases are not all alike: each condition has a passing or a failing tau as designed
     if defect is None:
-        assert verdicts == ["pass", "pass", "fail"]
+        assert verdicts == ["pass", "pass", "fail", "fail"]  # 300: the tie-up, as in the paper
     else:
-        assert verdicts == ["fail", "fail", "fail"]
+        assert verdicts == ["fail"] * len(TAUS)
