@@ -30,7 +30,7 @@ so the two cannot drift apart); and the PLC RUNNING without a fault when the rou
 and at the end (the automation's init checks the mode; a trip during the shift is a failed
 test).  The row's ``failed`` names the checks that failed.  The automation samples over Modbus
 every ~2 ms, this procedure every cycle: near a limit its dip and peak can be a little larger
-than the automation's, its tie-up time a little different (within one sampling interval).
+than the automation's, its tie-up time different by about one sampling interval.
 """
 
 from __future__ import annotations
