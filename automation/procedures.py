@@ -305,7 +305,7 @@ def drag_test(b: Bench) -> list[Step]:
 
 
 def pump_check(b: Bench) -> list[Step]:
-    """The mechanical pump alone at a low input speed must hold the line pressure."""
+    """Check that the mechanical pump alone holds the line pressure at a low input speed."""
     c = b.plan.pump_check
     b.tcu.gear(c.gear, b.plan.init.hold_bar)
     b.plc.input_torque(0.0)

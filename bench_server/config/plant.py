@@ -104,8 +104,16 @@ def load_transmission(path: str | Path, h_s: float) -> tuple[TransmissionConfig,
     return tc, train
 
 
-def _element(tc: TransmissionConfig, name: str) -> ShiftElementParams:
+def _element(cfg: BenchConfig, tc: TransmissionConfig, name: str) -> ShiftElementParams:
     e = tc.shift_elements[name]
+    fc = cfg.friction_characteristic
+    if fc.enabled:  # the configured characteristic replaces the transmission file's
+        mu_static, mu_slip = fc.mu_static, LookupTable(fc.speed_rad_s, fc.mu)
+    else:
+        mu_static, mu_slip = (
+            e.mu_static,
+            LookupTable(tuple(e.mu_slip.speed_rad_s), tuple(e.mu_slip.mu)),
+        )
     return ShiftElementParams(
         name=name,
         actuator=actuator_params(tc.actuator),
@@ -113,8 +121,8 @@ def _element(tc: TransmissionConfig, name: str) -> ShiftElementParams:
         n_surfaces=e.n_surfaces,
         r_inner_m=e.r_inner_m,
         r_outer_m=e.r_outer_m,
-        mu_static=e.mu_static,
-        mu_slip=LookupTable(tuple(e.mu_slip.speed_rad_s), tuple(e.mu_slip.mu)),
+        mu_static=mu_static,
+        mu_slip=mu_slip,
         drag_torque_nm=e.drag_torque_nm,
     )
 
@@ -143,7 +151,7 @@ def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -
     fr = tc.friction
     return BenchParams(
         train=train,
-        elements=tuple(_element(tc, name) for name in train.element_names),
+        elements=tuple(_element(cfg, tc, name) for name in train.element_names),
         input_dyno=InputDynoParams(
             di.inertia_kg_m2,
             di.torque_max_nm,

@@ -1,4 +1,8 @@
-"""Table 2 and the tau study through the CLI, with the numbers the paper shows."""
+"""Table 2 and the tau study through the CLI, with the numbers the paper shows.
+
+The paper's figures are those of its ideal bench (``configs/paper.toml``); the default bench
+with every effect on is checked against the bounds its measured signals allow.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 from bench_server.cli import main
+from tests.helpers.configs import PAPER
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -32,7 +37,9 @@ def cli_json(*argv: str) -> dict:
 @pytest.fixture(scope="module")
 def ratios(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     out = tmp_path_factory.mktemp("ratios")
-    return cli_json("experiment", "ratios", "--json", "--out", str(out)), out
+    return cli_json(
+        "experiment", "ratios", "--config", str(PAPER), "--json", "--out", str(out)
+    ), out
 
 
 def test_ratios_keys(ratios: tuple[dict, Path]) -> None:
@@ -79,7 +86,8 @@ def test_design_ratios_are_table2(ratios: tuple[dict, Path]) -> None:
 def shift(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     out = tmp_path_factory.mktemp("shift")
     taus = "150,200,250,300,350,400"
-    return cli_json("experiment", "overlap-shift", "--tau", taus, "--json", "--out", str(out)), out
+    argv = ("experiment", "overlap-shift", "--config", str(PAPER), "--tau", taus, "--json")
+    return cli_json(*argv, "--out", str(out)), out
 
 
 def test_shift_is_3_to_4_k81_off_k27_on(shift: tuple[dict, Path]) -> None:
@@ -137,3 +145,20 @@ def test_bench_plant_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert res["real_time_factor"] > 0.0
     assert res["batch"]["benches"] == 2
     assert res["batch"]["substeps_per_s"] > 0.0
+
+
+@pytest.fixture(scope="module")
+def real_ratios() -> dict:
+    return cli_json("experiment", "ratios", "--json")
+
+
+@pytest.mark.parametrize("gear", GEARS)
+def test_the_real_bench_keeps_its_static_ratios_and_deviates_more_dynamically(
+    real_ratios: dict, ratios: tuple[dict, Path], gear: str
+) -> None:
+    g, ideal = real_ratios["gears"][gear], ratios[0]["gears"][gear]
+    for key in ("static_100", "static_500"):
+        if g[key] is not None:
+            assert abs(g[key] - g["design"]) <= 5e-5  # rigid gears: the shaft speeds stay exact
+    # compliant shafts ring after the load reversal: more than the rigid bench
+    assert g["dynamic_max_abs_dev"] > ideal["dynamic_max_abs_dev"]

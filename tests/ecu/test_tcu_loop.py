@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from bench_server.ecu.dtc import CONFIRMED, TEST_FAILED, Dtc
 from bench_server.ecu.tcu import Tcu, TcuCommand
 from bench_server.ecu.uds.server import UdsServer
+from bench_server.plant.effects import EffectsParams
 from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from tests.ecu.conftest import unlock
@@ -67,7 +69,9 @@ def test_gear_estimate_and_command_timeout(bench_params: BenchParams, tcu: Tcu) 
 
 
 def test_pressure_out_of_range_dtc(bench_params: BenchParams, tcu: Tcu) -> None:
-    loop = Loop(bench_params, tcu)
+    # the ideal bench's oil supply is the pump command alone (the real one has a mechanical
+    # pump turning with the input: tests/plant/test_effects.py)
+    loop = Loop(replace(bench_params, effects=EffectsParams()), tcu)
     for _ in range(800):  # no oil pump: commanded pressure never builds
         sent = gear_command(tcu, "3")
         loop.cycle(TcuCommand(sent.pressure_bar, pump_enable=False))

@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
-from bench_server.plant.efficiency import efficiency_table, gear_efficiency, rolling_power
 from bench_server.plant.effects import (
     DragParams,
     EffectsParams,
@@ -20,6 +19,7 @@ from bench_server.plant.effects import (
     SupplyParams,
     pack_effects,
 )
+from bench_server.plant.efficiency import efficiency_table, gear_efficiency, rolling_power
 from bench_server.plant.kernel import FastBench, ReferenceBench
 from bench_server.plant.models import effects as c
 from bench_server.plant.models.actuator import AV_S
@@ -74,7 +74,9 @@ def test_one_thermal_cycle_integrates_losses_and_the_conditioning_with_its_limit
     assert env[c.N_PCOND] == -3000.0
 
 
-def test_the_sump_settles_at_the_set_point_and_the_plc_tag_moves_it(real_params: BenchParams) -> None:
+def test_the_sump_settles_at_the_set_point_and_the_plc_tag_moves_it(
+    real_params: BenchParams,
+) -> None:
     p = replace(real_params, effects=replace(real_params.effects,
                 oil=replace(real_params.effects.oil, capacity_j_k=200.0)))  # fmt: skip
     b = FastBench(p)
@@ -125,7 +127,9 @@ def test_the_direct_gear_rolls_no_power_and_first_rolls_the_most(bench_params: B
     assert table[0] == 1.0
 
 
-def test_mesh_loss_takes_exactly_one_minus_eta_of_the_input_torque(bench_params: BenchParams) -> None:
+def test_mesh_loss_takes_exactly_one_minus_eta_of_the_input_torque(
+    bench_params: BenchParams,
+) -> None:
     lo = LossParams(True, spin_torque_nm=0.0, spin_viscous_nm_s=0.0, pump_displacement_m3=0.0)
     p = with_effects(bench_params, losses=lo)
     b = FastBench(p)
@@ -159,7 +163,9 @@ def _fill_time(p: BenchParams, w_out: float, pump: bool) -> float:
     return math.inf
 
 
-def test_a_short_supply_fills_slower_and_the_input_speed_restores_it(bench_params: BenchParams) -> None:
+def test_a_short_supply_fills_slower_and_the_input_speed_restores_it(
+    bench_params: BenchParams,
+) -> None:
     su = SupplyParams(True, electric_pump_m3_s=0.0)
     p = with_effects(bench_params, supply=su)
     t_gap = p.elements[0].actuator.t_gap_s
@@ -259,7 +265,9 @@ def test_kernel_with_every_effect_is_the_uncompiled_reference_bit_for_bit(
 # -- defects of the effects ----------------------------------------------------------
 
 
-def test_dragging_clutch_and_worn_pump_change_only_their_parameter(real_params: BenchParams) -> None:
+def test_dragging_clutch_and_worn_pump_change_only_their_parameter(
+    real_params: BenchParams,
+) -> None:
     from bench_server.plant.defects import Defect, apply
 
     p = apply(real_params, [Defect("dragging_clutch", "K81"), Defect("worn_pump", "pump", 0.4)])
@@ -271,5 +279,5 @@ def test_dragging_clutch_and_worn_pump_change_only_their_parameter(real_params: 
     assert np.array_equal(dr[others], dr0[others])
     assert fx[c.X_ETAV] == pytest.approx(0.4 * real_params.effects.supply.volumetric_efficiency)
     assert p.elements == real_params.elements
-    with pytest.raises(ValueError, match='worn_pump needs element = "pump", got \'K81\''):
+    with pytest.raises(ValueError, match="worn_pump needs element = \"pump\", got 'K81'"):
         apply(real_params, [Defect("worn_pump", "K81")])

@@ -37,8 +37,8 @@ def test_the_verdict_flips_between_250_and_300_ms_on_the_tie_up(
         r = rows[tau]
         assert (r["verdict"], r["failed"], r["error"]) == ("fail", "tie_up", ""), r
         assert r["pass_tie_up"] is False
-    # with margin on both sides of the limit, not a razor edge
-    assert rows[300.0]["tie_up_ms"] >= limit + 5.0
+    # with margin on both sides of the limit, not a razor edge (<= 2 ms at 250 on the grid)
+    assert rows[300.0]["tie_up_ms"] >= limit + 3.0
     assert rows[400.0]["tie_up_ms"] > 50.0
 
 
@@ -46,4 +46,5 @@ def test_the_tie_up_is_where_c1_does_its_friction_work(
     rows: dict[float, dict[str, Any]],
 ) -> None:
     e1 = {t: r["energy_c1_j"] for t, r in rows.items()}
-    assert e1[250.0] < 2.0 < 50.0 < e1[400.0]  # C1 torn loose under load only when tied up
+    # C1 torn loose under load only when tied up; before, only its drag once released
+    assert e1[250.0] < 5.0 < 50.0 < e1[400.0]

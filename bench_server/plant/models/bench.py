@@ -64,7 +64,7 @@ from bench_server.plant.models.lookup import tables
 from bench_server.plant.models.losses import drag, input_losses
 from bench_server.plant.models.oil import oil_properties, oil_temperature
 from bench_server.plant.models.shafts import shaft_torques, shaft_twist
-from bench_server.plant.models.shift_element import E_FDRAG, E_MUS, normal_forces
+from bench_server.plant.models.shift_element import E_FDRAG, normal_forces
 from bench_server.plant.models.supply import supply
 
 if TYPE_CHECKING:
@@ -253,12 +253,7 @@ def pack(p: BenchParams, mx: Matrices) -> Coeffs:
     )
     fr = p.friction
     fx, dr, eta, mu_t = pack_effects(p)
-    ch = p.effects.friction
-    if ch.enabled:  # the configured characteristic replaces every element's
-        el[:, E_MUS] = ch.mu_static
-        mu_tab = tables([(ch.mu_slip.x, ch.mu_slip.y)] * len(p.elements))
-    else:
-        mu_tab = tables([(e.mu_slip.x, e.mu_slip.y) for e in p.elements])
+    mu_tab = tables([(e.mu_slip.x, e.mu_slip.y) for e in p.elements])
     if p.effects.drag.enabled:  # the viscous drag replaces the constant drag torque
         el[:, E_FDRAG] = 0.0
     return Coeffs(
