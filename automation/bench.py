@@ -112,7 +112,7 @@ class Plc:
 
     def oil_c(self) -> float:
         """Oil temperature (degC; int16, 0.1 degC)."""
-        raw = self._call("read_input_registers", 8, count=1).registers[0]
+        raw = int(self._call("read_input_registers", 8, count=1).registers[0])
         return (raw - 0x10000 if raw & 0x8000 else raw) / 10.0
 
     def line_pressure_bar(self) -> float:
