@@ -219,6 +219,6 @@ def load_plan(path: str | Path, **overrides: object) -> Plan:
 
 
 PROCEDURE_NAMES = (
-    "init", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
-    "load_reversal", "speed_sensors",
+    "init", "oil_check", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
+    "load_reversal", "speed_sensors", "drag_test", "pump_check",
 )  # fmt: skip
