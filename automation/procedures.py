@@ -7,10 +7,16 @@
   against the design ratio, and every engaged element's measured pressure against the command.
 * ``plateau_check``: UDS routine 0x0202 per element (slow pressure ramp in the TCU): apply and
   release plateau levels against limits (paper 2.1).
-* ``overlap_upshift``: UDS routine 0x0201 with sleep time tau (paper 3): synchronisation time.
+* ``overlap_upshift``: UDS routine 0x0201 with sleep time tau (paper 3): synchronisation time,
+  output-torque strain and the off-going element's tie-up time (``automation.strain``).
 * ``load_reversal``: in a gear at reduced pressure, +T then -T on the input: R_T must hold
   (no element slips; paper 2.3).
 * ``speed_sensors``: the TCU's own speed signals (CAN) against the bench's (Modbus).
+* ``oil_check``: precondition: the oil conditioned to the plan's temperature (Modbus).
+* ``drag_test``: per gear, input torque 0 and the output speed-controlled: the drag torque
+  referred to the input, against a limit per gear.
+* ``pump_check``: electric pump off, input at a low speed: the line pressure the mechanical
+  pump holds.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from automation.bench import BenchError
 from automation.report import Procedure, Step
+from automation.strain import TieUp
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -177,15 +184,19 @@ def overlap_upshift(b: Bench) -> list[Step]:
     b.wait(1.0)
     before = b.plc.actuals().t_out_nm
     torques: list[float] = []
+    (on,) = set(b.plan.gears[c.to_gear]) - set(b.plan.gears[c.from_gear])
+    tie = TieUp(b.plan.ratios[c.from_gear], c.tie_up_contact_bar)
     done = threading.Event()
 
-    def watch() -> None:  # the output shaft's torque during the shift: the drivetrain's strain
+    def watch() -> None:  # the drivetrain's strain: output torque, tie-up (speeds, pressure)
         while not done.is_set():
             try:
-                torques.append(b.plc.actuals().t_out_nm)
+                a = b.plc.actuals()
             except BenchError:
                 return
-            time.sleep(0.005)
+            torques.append(a.t_out_nm)
+            tie.add(time.monotonic(), a.w_in_rad_s, a.w_out_rad_s, a.pressures_bar[on])
+            time.sleep(0.001)  # ~2 ms per sample: the tie-up is measured to one interval
 
     watcher = threading.Thread(target=watch, name="strain", daemon=True)
     with b.tcu.uds() as client:
@@ -214,6 +225,8 @@ def overlap_upshift(b: Bench) -> list[Step]:
              None, c.max_torque_dip_nm, "N*m"),
         Step("output torque peak", max(torques) - before if torques else None,
              None, c.max_torque_peak_nm, "N*m"),
+        # the off-going element held the from-gear while the on-coming one pressed
+        Step("off-going tie-up time", tie.ms if torques else None, None, c.max_tie_up_ms, "ms"),
     ]  # fmt: skip
 
 
@@ -259,13 +272,65 @@ def speed_sensors(b: Bench) -> list[Step]:
     return steps
 
 
+def oil_check(b: Bench) -> list[Step]:
+    """Precondition: the oil conditioned to the plan's temperature before anything is judged."""
+    c = b.plan.oil_check
+    b.plc.oil_set_point(c.set_point_c)
+    lo, hi = c.window_c
+    _wait_for(lambda: lo <= b.plc.oil_c() <= hi, c.timeout_s)
+    return [Step("oil temperature", b.plc.oil_c(), lo, hi, "degC")]
+
+
+def drag_test(b: Bench) -> list[Step]:
+    """Per gear: input torque 0, output turned so the input runs at speed; the drag it takes.
+
+    The output machine's torque carries every loss; referred to the input (-T_out / R) it is
+    what a speed-controlled input machine would measure.
+    """
+    c = b.plan.drag_test
+    b.plc.input_torque(0.0)
+    steps = []
+    for g, limit in c.max_input_torque_nm.items():
+        ratio = b.plan.ratios[g]
+        b.tcu.gear(g, b.plan.init.hold_bar)
+        b.plc.output_speed(c.input_speed_rad_s / ratio)
+        b.wait(c.settle_s)
+        t_out = statistics.fmean(a.t_out_nm for a in b.sample(c.sample_s))
+        steps.append(Step(f"gear {g} drag torque", -t_out / ratio, None, limit, "N*m"))
+    b.plc.output_speed(b.plan.init.output_speed_rad_s)
+    b.plc.input_torque(b.plan.init.input_torque_nm)
+    b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
+    b.wait(b.plan.init.settle_s)
+    return steps
+
+
+def pump_check(b: Bench) -> list[Step]:
+    """Check that the mechanical pump alone holds the line pressure at a low input speed."""
+    c = b.plan.pump_check
+    b.tcu.gear(c.gear, b.plan.init.hold_bar)
+    b.plc.input_torque(0.0)
+    b.plc.output_speed(c.input_speed_rad_s / b.plan.ratios[c.gear])
+    b.wait(c.settle_s)
+    b.plc.set("pump_on", False)  # the electric pump: the bench's pump command
+    b.wait(c.settle_s)
+    line = b.plc.line_pressure_bar()
+    b.plc.set("pump_on", True)
+    b.plc.output_speed(b.plan.init.output_speed_rad_s)
+    b.plc.input_torque(b.plan.init.input_torque_nm)
+    b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
+    b.wait(b.plan.init.settle_s)
+    return [Step(f"line pressure, mechanical pump at {c.input_speed_rad_s:g} rad/s", line,
+                 c.min_line_bar, None, "bar")]  # fmt: skip
+
+
 def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
     """Run the named procedures in order; a procedure that raises records the error."""
     out: list[Procedure] = []
     gear_pass: tuple[list[Step], list[Step]] | None = None
     table: dict[str, Callable[[Bench], list[Step]]] = {
         "init": init, "plateau_check": plateau_check, "overlap_upshift": overlap_upshift,
-        "load_reversal": load_reversal, "speed_sensors": speed_sensors,
+        "load_reversal": load_reversal, "speed_sensors": speed_sensors, "oil_check": oil_check,
+        "drag_test": drag_test, "pump_check": pump_check,
     }  # fmt: skip
     for name in names:
         t0 = time.monotonic()

@@ -15,6 +15,7 @@ from pydantic import ValidationError
 
 from bench_server.config.checks import actuator_problems
 from bench_server.config.convert import actuator_params
+from bench_server.config.effects import effects_params, shaft_problems
 from bench_server.config.loader import read_toml, validation_error
 from bench_server.config.transmission import TransmissionConfig
 from bench_server.core.errors import ConfigError
@@ -104,8 +105,16 @@ def load_transmission(path: str | Path, h_s: float) -> tuple[TransmissionConfig,
     return tc, train
 
 
-def _element(tc: TransmissionConfig, name: str) -> ShiftElementParams:
+def _element(cfg: BenchConfig, tc: TransmissionConfig, name: str) -> ShiftElementParams:
     e = tc.shift_elements[name]
+    fc = cfg.friction_characteristic
+    if fc.enabled:  # the configured characteristic replaces the transmission file's
+        mu_static, mu_slip = fc.mu_static, LookupTable(fc.speed_rad_s, fc.mu)
+    else:
+        mu_static, mu_slip = (
+            e.mu_static,
+            LookupTable(tuple(e.mu_slip.speed_rad_s), tuple(e.mu_slip.mu)),
+        )
     return ShiftElementParams(
         name=name,
         actuator=actuator_params(tc.actuator),
@@ -113,8 +122,8 @@ def _element(tc: TransmissionConfig, name: str) -> ShiftElementParams:
         n_surfaces=e.n_surfaces,
         r_inner_m=e.r_inner_m,
         r_outer_m=e.r_outer_m,
-        mu_static=e.mu_static,
-        mu_slip=LookupTable(tuple(e.mu_slip.speed_rad_s), tuple(e.mu_slip.mu)),
+        mu_static=mu_static,
+        mu_slip=mu_slip,
         drag_torque_nm=e.drag_torque_nm,
     )
 
@@ -135,10 +144,15 @@ def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -
             f"{cfg.plant.cycle_s:g} s is not a whole number of solver steps of {h:g} s",
         )
     di, do = cfg.dynos.input, cfg.dynos.output
+    if cfg.shafts.enabled:
+        for field, reason in shaft_problems(
+            cfg.shafts, train.reduced_inertia(), di.inertia_kg_m2, do.inertia_kg_m2, h
+        ):
+            raise ConfigError(str(config_path or "<built-in defaults>"), field, reason)
     fr = tc.friction
     return BenchParams(
         train=train,
-        elements=tuple(_element(tc, name) for name in train.element_names),
+        elements=tuple(_element(cfg, tc, name) for name in train.element_names),
         input_dyno=InputDynoParams(
             di.inertia_kg_m2,
             di.torque_max_nm,
@@ -155,4 +169,5 @@ def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -
         h_s=h,
         cycle_s=cfg.plant.cycle_s,
         park=ParkLockParams(**cfg.park_lock.model_dump()),
+        effects=effects_params(cfg),
     )

@@ -23,6 +23,7 @@ import numpy as np
 
 from bench_server.core.errors import BenchValueError
 from bench_server.plant.dyno import InputDynoParams, OutputDynoParams
+from bench_server.plant.effects import EffectsParams
 from bench_server.plant.gains import gain_table, inverse_inertia, single_gains
 from bench_server.plant.park_lock import ParkLockParams
 
@@ -56,6 +57,7 @@ class BenchParams:
     h_s: float = 1e-4
     cycle_s: float = 1e-3
     park: ParkLockParams = field(default_factory=ParkLockParams)
+    effects: EffectsParams = field(default_factory=EffectsParams)
 
     def __post_init__(self) -> None:
         """Check that the elements match the gear train and the cycle is whole substeps."""
@@ -80,12 +82,17 @@ class Matrices:
     """Precomputed matrices of a :class:`BenchParams` (shared by both engines)."""
 
     def __init__(self, p: BenchParams) -> None:
-        """Reduced inertia with dyno rotors, ``M^-1`` columns, gain tables."""
+        """Reduced inertia with dyno rotors, ``M^-1`` columns, gain tables.
+
+        With compliant shafts the dyno rotors are behind the springs, not on the shafts.
+        """
         tr = p.train
         extra = {
             tr.spec.input_shaft: p.input_dyno.inertia_kg_m2,
             tr.spec.output_shaft: p.output_dyno.inertia_kg_m2,
         }
+        if p.effects.shafts.enabled:
+            extra = {}
         self.m: NDArray[np.float64] = tr.reduced_inertia(extra)
         minv = np.linalg.inv(self.m)
         self.g: NDArray[np.float64] = np.ascontiguousarray(tr.g)

@@ -44,6 +44,9 @@ def plant_value_names(params: BenchParams) -> dict[str, tuple[str, int]]:
         "park_torque_nm": ("park_torque_nm", -1),
         "park_engaged": ("park_engaged", -1),
         "park_ratchet_count": ("park_ratchet_count", -1),
+        "line_pressure_bar": ("line_pressure_bar", -1),
+        "dyno_speed_rad_s.input": ("w_dyno_in_rad_s", -1),
+        "dyno_speed_rad_s.output": ("w_dyno_out_rad_s", -1),
     }
     for i, el in enumerate(tr.element_names):
         out[f"pressure_bar.{el}"] = ("pressures_bar", i)
@@ -96,7 +99,6 @@ class StationParts:
     plc: PlcParams
     start: StartState
     catalog: Catalog
-    oil_ambient_c: float = 40.0
     intermediate_shaft: str = ""
     matrix: Matrix | None = None
     image: ProcessImage | None = None
