@@ -79,7 +79,7 @@ class PlateauCheck(_M):
 
 
 class OverlapUpshift(_M):
-    """Overlapping upshift (UDS routine 0x0201) and its synchronisation time."""
+    """Overlapping upshift (UDS routine 0x0201): synchronisation time and strain limits."""
 
     from_gear: str = "3"
     to_gear: str = "4"
@@ -87,6 +87,10 @@ class OverlapUpshift(_M):
     sync_time_ms: tuple[float, float]
     max_torque_dip_nm: float
     max_torque_peak_nm: float
+    #: the off-going element's strain: how long it holds while the on-coming one presses
+    max_tie_up_ms: float
+    #: the on-coming element presses its discs at or above this (automation/strain.py)
+    tie_up_contact_bar: float = Field(1.7, gt=0.0)
 
 
 class LoadReversal(_M):
@@ -110,6 +114,34 @@ class SpeedSensors(_M):
     max_age_s: float = 0.5
 
 
+class OilCheck(_M):
+    """Oil temperature precondition: the conditioning's set point and the window to wait for."""
+
+    set_point_c: float = 80.0
+    window_c: tuple[float, float] = (75.0, 85.0)
+    timeout_s: float = 30.0
+
+
+class DragTest(_M):
+    """Drag torque per gear: input torque 0, output speed-controlled, the losses it takes."""
+
+    input_speed_rad_s: float = 150.0
+    settle_s: float = 1.2
+    sample_s: float = 0.3
+    max_input_torque_nm: dict[str, float] = Field(
+        default_factory=dict, description="gear -> largest input-referred drag torque (N*m)"
+    )
+
+
+class PumpCheck(_M):
+    """The mechanical pump alone (electric pump off) at a low input speed: line pressure."""
+
+    gear: str = "3"
+    input_speed_rad_s: float = 50.0
+    settle_s: float = 1.0
+    min_line_bar: float = 15.0
+
+
 class Plan(_M):
     """A whole test plan."""
 
@@ -128,6 +160,9 @@ class Plan(_M):
     overlap_upshift: OverlapUpshift
     load_reversal: LoadReversal = LoadReversal()
     speed_sensors: SpeedSensors
+    oil_check: OilCheck = OilCheck()
+    drag_test: DragTest = DragTest()
+    pump_check: PumpCheck = PumpCheck()
 
 
 class PlanError(ValueError):
@@ -184,6 +219,6 @@ def load_plan(path: str | Path, **overrides: object) -> Plan:
 
 
 PROCEDURE_NAMES = (
-    "init", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
-    "load_reversal", "speed_sensors",
+    "init", "oil_check", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
+    "load_reversal", "speed_sensors", "drag_test", "pump_check",
 )  # fmt: skip

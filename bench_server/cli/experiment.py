@@ -86,6 +86,15 @@ def _cmd_ratios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_drag(args: argparse.Namespace) -> int:
+    from bench_server.experiments import drag, figures
+
+    result, curves = drag.run(plant_params(args))
+    with_figures(args, result, lambda out: figures.drag_figure(curves, drag.SPEEDS, out))
+    _emit(result, args.json)
+    return 0
+
+
 def _taus(text: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) / 1e3 for v in text.split(",") if v.strip())
@@ -117,6 +126,15 @@ def _cmd_overlap(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_park_lock(args: argparse.Namespace) -> int:
+    from bench_server.experiments import figures, park_lock
+
+    result, traces = park_lock.run(plant_params(args))  # enabled by the experiment itself
+    with_figures(args, result, lambda out: figures.park_lock_figure(traces, out))
+    _emit(result, args.json)
+    return 0
+
+
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``experiment`` and its sub-commands."""
     exp = sub.add_parser("experiment", help="reproduce a component experiment of the paper")
@@ -141,6 +159,9 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="also read the runs through the [sensors] sensors and encoders (even if disabled)",
     )
     ra.set_defaults(func=_cmd_ratios)
+    dr = exp_sub.add_parser("drag", help="drag of open elements at 40/80 degC; drag test")
+    common(dr)
+    dr.set_defaults(func=_cmd_drag)
     ov = exp_sub.add_parser("overlap-shift", help="overlapping upshift, sleep-time study (Sec. 3)")
     common(ov)
     ov.add_argument(
@@ -155,3 +176,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     ov.add_argument("--speed", type=float, default=100.0, help="output speed (rad/s)")
     ov.add_argument("--torque", type=float, default=30.0, help="input torque (N*m)")
     ov.set_defaults(func=_cmd_overlap)
+    pl = exp_sub.add_parser(
+        "park-lock", help="park lock: ratchet speed sweep, hold torque, release under load"
+    )
+    common(pl)
+    pl.set_defaults(func=_cmd_park_lock)

@@ -14,6 +14,15 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
+from bench_server.config.park_lock import ParkLockConfig
+from bench_server.config.effects import (
+    DragConfig,
+    FrictionCharacteristicConfig,
+    LossesConfig,
+    OilConfig,
+    ShaftsConfig,
+    SupplyConfig,
+)
 from bench_server.config.sensors import SensorsConfig
 from bench_server.config.server import (
     CanConfig,
@@ -220,4 +229,14 @@ class BenchConfig(_Model):
     friction: KpkiConfig = Field(KpkiConfig(), description="kpki friction parameters")
     friction_benchmark: FrictionBenchmarkConfig = Field(
         FrictionBenchmarkConfig(), description="mass-spring friction experiment"
+    )
+    park_lock: ParkLockConfig = Field(ParkLockConfig(), description="park lock on the output")
+
+    oil: OilConfig = Field(OilConfig(), description="oil temperature and viscosity")
+    drag: DragConfig = Field(DragConfig(), description="drag of open elements")
+    losses: LossesConfig = Field(LossesConfig(), description="mesh, spin and pump losses")
+    supply: SupplyConfig = Field(SupplyConfig(), description="hydraulic supply")
+    shafts: ShaftsConfig = Field(ShaftsConfig(), description="shaft compliance")
+    friction_characteristic: FrictionCharacteristicConfig = Field(
+        FrictionCharacteristicConfig(), description="mu(slip, temperature)"
     )

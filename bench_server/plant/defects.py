@@ -21,6 +21,10 @@ sensor_missing_tooth     1          (``[sensors]`` on) the named sensor's wheel 
 sensor_wrong_teeth       1.1        (``[sensors]`` on) the wheel has ``factor`` times the
                                     teeth the TCU computes with (z_real = round(factor z_cfg)):
                                     the TCU reads ``z_real / z_cfg`` times the speed
+dragging_clutch          0.25       the element's clearance scales by ``factor``: its drag
+                                    rises by ``1/factor`` (needs ``[drag]``)
+worn_pump                0.5        ``element = "pump"``: the mechanical pump's volumetric
+                                    efficiency scales by ``factor`` (needs ``[supply]``)
 =======================  =========  =========================================================
 
 Sensor defects leave the plant unchanged.
@@ -49,6 +53,8 @@ KINDS: dict[str, float | None] = {
     "speed_sensor_dropout": None,
     "sensor_missing_tooth": 1.0,
     "sensor_wrong_teeth": 1.1,
+    "dragging_clutch": 0.25,
+    "worn_pump": 0.5,
 }
 SENSORS = ("input", "output", "intermediate")
 #: the defects of a speed sensor (the plant is unchanged; ``element`` names the sensor)
@@ -79,7 +85,10 @@ class Defect:
             raise BenchValueError(f"unknown defect {self.kind!r}; defects: {', '.join(KINDS)}")
         if self.kind in SENSOR_KINDS:
             return self._sensor_checked()
-        if self.element not in element_names:
+        if self.kind == "worn_pump":
+            if self.element != "pump":
+                raise BenchValueError(f'worn_pump needs element = "pump", got {self.element!r}')
+        elif self.element not in element_names:
             raise BenchValueError(
                 f"{self.kind} needs a shift element ({', '.join(element_names)}), "
                 f"got {self.element!r}"
@@ -146,10 +155,18 @@ def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
     """
     names = params.train.element_names
     elements = list(params.elements)
+    ef = params.effects
     for d in defects:
         d = d.checked(names)
         if d.kind in SENSOR_KINDS:
             continue
-        k = _element(d, names)
-        elements[k] = _with(elements[k], d)
-    return replace(params, elements=tuple(elements))
+        assert d.factor is not None
+        if d.kind == "dragging_clutch":
+            gaps = {**ef.drag.clearance_factor, d.element: d.factor}
+            ef = replace(ef, drag=replace(ef.drag, clearance_factor=gaps))
+        elif d.kind == "worn_pump":
+            ef = replace(ef, supply=replace(ef.supply, pump_factor=d.factor))
+        else:
+            k = _element(d, names)
+            elements[k] = _with(elements[k], d)
+    return replace(params, elements=tuple(elements), effects=ef)

@@ -11,6 +11,7 @@ readable reference that the tests hold the compiled kernel to.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -18,13 +19,37 @@ import numpy as np
 from bench_server.core.errors import BenchValueError
 from bench_server.plant.bench import Matrices, initial_speeds
 from bench_server.plant.models.actuator import AV_P, AV_POST, AV_PRE, AV_S, AV_STATE, S1, S3
-from bench_server.plant.models.bench import Coeffs, Schedule, State, new_state, pack, run_cycles
+from bench_server.plant.models.bench import (
+    Coeffs,
+    Schedule,
+    State,
+    new_state,
+    pack,
+    record_width,
+    run_cycles,
+)
 from bench_server.plant.models.dyno import D_TINM, D_TOUTM
+from bench_server.plant.models.effects import (
+    N_PLINE,
+    N_TOIL,
+    N_TSIN,
+    N_TSOUT,
+    N_WDIN,
+    N_WDOUT,
+    X_TSET,
+)
 from bench_server.plant.models.entry import entry
 from bench_server.plant.models.friction_columns import FV_F, FV_FN, FV_Y
 from bench_server.plant.models.gear_train import T_LOSS, T_TIME, kinetic, slips
+from bench_server.plant.models.park_lock import (
+    PARK_ENGAGED,
+    PV_BLOCKED,
+    PV_RATCHETS,
+    PV_STATE,
+    PV_TORQUE,
+)
 from bench_server.plant.models.pure import uncompiled
-from bench_server.plant.ports import PlantInputs, PlantOutputs
+from bench_server.plant.ports import PARK_STATE_NAMES, PlantInputs, PlantOutputs
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -43,7 +68,7 @@ def _entry(run: Any, coeffs: Coeffs, state: State) -> Any:
     looked up once (:func:`~bench_server.plant.models.entry.entry`).
     """
     flag, value = np.zeros((1, 1), dtype=np.bool_), np.zeros((1, 1))
-    sched = Schedule(np.zeros((1, 1, 1)), flag, flag, value, value)
+    sched = Schedule(np.zeros((1, 1, 1)), flag, flag, value, value, flag)
     return entry(run, coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1)))
 
 
@@ -100,8 +125,13 @@ class BatchBench:
         st = self.state
         st.q[r] = initial_speeds(p, gear, w_out_rad_s)
         engaged = p.train.gears[gear].elements if gear is not None else ()
-        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter):
+        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter, st.env, st.park):
             arr[r] = 0.0
+        ef = p.effects
+        st.env[r, N_TOIL] = ef.oil.initial_c
+        st.env[r, N_PLINE] = ef.supply.line_pressure_bar  # a bench that has been running
+        st.env[r, N_WDIN] = st.q[r, 0]
+        st.env[r, N_WDOUT] = st.q[r, 1]
         av, fv = st.actuator, st.friction
         for k, e in enumerate(p.elements):
             on = e.name in engaged
@@ -122,6 +152,7 @@ class BatchBench:
         torque_set_nm: NDArray[F64],
         speed_set_rad_s: NDArray[F64],
         record: bool = True,
+        park: NDArray[np.bool_] | None = None,
     ) -> NDArray[F64] | None:
         """Advance all benches through a schedule of cycles.
 
@@ -131,21 +162,25 @@ class BatchBench:
         :param speed_set_rad_s: output speed set points ``(n, cycles)``.
         :param record: return the end-of-cycle record ``(n, cycles, 7 + 3 * elements)``
             (see :func:`~bench_server.plant.models.bench.record`).
+        :param park: P commanded ``(n, cycles)`` (default: never).
         """
         nc = cmd.shape[1]
         if cmd.shape != (self.n, nc, self.ne):
             raise BenchValueError(f"cmd must have shape (n, cycles, {self.ne}), got {cmd.shape}")
+        if park is None:
+            park = np.zeros((self.n, nc), dtype=np.bool_)
         for name, arr in (("pump", pump), ("enabled", enabled), ("torque_set_nm", torque_set_nm),
-                          ("speed_set_rad_s", speed_set_rad_s)):  # fmt: skip
+                          ("speed_set_rad_s", speed_set_rad_s), ("park", park)):  # fmt: skip
             if arr.shape != (self.n, nc):
                 raise BenchValueError(f"{name} must have shape {(self.n, nc)}, got {arr.shape}")
-        rec = np.zeros((self.n, nc if record else 0, 7 + 3 * self.ne))
+        rec = np.zeros((self.n, nc if record else 0, record_width(self.ne)))
         sched = Schedule(
             np.ascontiguousarray(cmd, dtype=F64),
             np.ascontiguousarray(pump, dtype=np.bool_),
             np.ascontiguousarray(enabled, dtype=np.bool_),
             np.ascontiguousarray(torque_set_nm, dtype=F64),
             np.ascontiguousarray(speed_set_rad_s, dtype=F64),
+            np.ascontiguousarray(park, dtype=np.bool_),
         )
         self._kernel(self.coeffs, self.state, sched, self.params.substeps, self.params.h_s, rec)
         return rec if record else None
@@ -164,7 +199,7 @@ class BatchBench:
         if params.train != self.params.train:
             raise BenchValueError("set_params cannot change the gear train")
         new = pack(params, self.mx)
-        names = ("actuator", "valve", "element", "mu")
+        names = ("actuator", "valve", "element", "mu", "fx", "dr", "eta", "mu_t")
         for name in names:
             old, arr = getattr(self.coeffs, name), getattr(new, name)
             if arr.shape != old.shape:
@@ -174,6 +209,10 @@ class BatchBench:
         for name in names:
             np.copyto(getattr(self.coeffs, name), getattr(new, name))
         self.params = params
+
+    def set_oil_set_point(self, t_c: float) -> None:
+        """Change the oil conditioning's set point (degC) of every bench while running."""
+        self.coeffs.fx[X_TSET] = t_c
 
     def step_all(self, inputs: list[PlantInputs]) -> list[PlantOutputs]:
         """Advance every bench one cycle with its own inputs; return all their outputs.
@@ -193,6 +232,7 @@ class BatchBench:
             np.array([[i.input_torque_set_nm] for i in inputs], dtype=F64),
             np.array([[i.output_speed_set_rad_s] for i in inputs], dtype=F64),
             record=False,
+            park=np.array([[i.park_request] for i in inputs], dtype=np.bool_),
         )
         return self.outputs_all()
 
@@ -215,15 +255,23 @@ class BatchBench:
         kin = np.empty(q.shape[0])
         self._slips(q, self._g_shafts, shafts)
         self._kinetic(q, self.mx.m, kin)
-        t_in = (dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
-        t_out = (-(dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
+        env = st.env[rows]
+        if p.effects.shafts.enabled:  # the torque flanges measure the shafts' torques
+            t_in = env[:, N_TSIN].tolist()
+            t_out = (-env[:, N_TSOUT]).tolist()
+            w_dyn = env[:, [N_WDIN, N_WDOUT]].tolist()
+        else:
+            t_in = (dyn[rows, D_TINM] - j_in * qd[:, 0]).tolist()
+            t_out = (-(dyn[rows, D_TOUTM] - j_out * qd[:, 1])).tolist()
+            w_dyn = q[:, :2].tolist()
+        oil, line = env[:, N_TOIL].tolist(), env[:, N_PLINE].tolist()
         sh, ke = shafts.tolist(), kin.tolist()
         ql, t, loss = q.tolist(), st.meter[rows, T_TIME].tolist(), st.meter[rows, T_LOSS].tolist()
         av, fv = st.actuator[rows], st.friction[rows]
         pres, y = av[:, :, AV_P].tolist(), fv[:, :, FV_Y].tolist()
         f, ast = fv[:, :, FV_F].tolist(), av[:, :, AV_STATE].astype(np.int64).tolist()
         state = STATES.__getitem__
-        return [
+        outs = [
             PlantOutputs(  # positional: cheapest (field order of PlantOutputs)
                 t[b],
                 tuple(sh[b]),
@@ -237,9 +285,27 @@ class BatchBench:
                 tuple(f[b]),
                 loss[b],
                 ke[b],
+                oil[b],
+                line[b],
+                w_dyn[b][0],
+                w_dyn[b][1],
             )
             for b in range(len(t))
         ]
+        return self._with_park(outs, rows) if p.park.enabled else outs
+
+    def _with_park(self, outs: list[PlantOutputs], rows: slice) -> list[PlantOutputs]:
+        """Add the park lock's outputs (only when enabled: otherwise they keep their defaults)."""
+        pk = self.state.park[rows]
+        code = pk[:, PV_STATE].astype(np.int64).tolist()
+        n, tq = pk[:, PV_RATCHETS].astype(np.int64).tolist(), pk[:, PV_TORQUE].tolist()
+        blocked = (pk[:, PV_BLOCKED] != 0.0).tolist()
+        engaged = int(PARK_ENGAGED)
+        return [
+            replace(o, park_state=PARK_STATE_NAMES[code[b]], park_engaged=code[b] == engaged,
+                    park_ratchet_count=n[b], park_torque_nm=tq[b], park_release_blocked=blocked[b])
+            for b, o in enumerate(outs)
+        ]  # fmt: skip
 
 
 class FastBench(BatchBench):
@@ -251,8 +317,8 @@ class FastBench(BatchBench):
         flag = np.zeros((1, 1), dtype=np.bool_)
         # one cycle's inputs, refilled by every step (no arrays built per cycle)
         self._one = Schedule(np.zeros((1, 1, self.ne)), flag, flag.copy(), np.zeros((1, 1)),
-                             np.zeros((1, 1)))  # fmt: skip
-        self._no_record = np.zeros((1, 0, 7 + 3 * self.ne))
+                             np.zeros((1, 1)), flag.copy())  # fmt: skip
+        self._no_record = np.zeros((1, 0, record_width(self.ne)))
 
     def step(self, inputs: PlantInputs) -> PlantOutputs:
         """Advance one cycle; return the outputs at its end."""
@@ -266,6 +332,7 @@ class FastBench(BatchBench):
         u.enabled[0, 0] = inputs.drives_enabled
         u.torque_set[0, 0] = inputs.input_torque_set_nm
         u.speed_set[0, 0] = inputs.output_speed_set_rad_s
+        u.park[0, 0] = inputs.park_request
         p = self.params
         self._kernel(self.coeffs, self.state, u, p.substeps, p.h_s, self._no_record)
         return self.outputs(0)

@@ -82,7 +82,7 @@ class Station:
         self._w_int = p.train.shaft_names.index(parts.intermediate_shaft)
         # the manual command source until CAN command frames arrive (no timeout before them)
         self.tcu.manual(TcuCommand(self.gear_pressures(st.gear), st.pump_on))
-        self.plc = Plc(parts.plc, oil_c=parts.oil_ambient_c)
+        self.plc = Plc(parts.plc, oil_c=p.effects.oil.initial_c)
         # the bench starts in the [start] state: powered, guard closed, drives as configured
         self.plc_in = PlcInputs(
             power_on=True,
@@ -91,7 +91,9 @@ class Station:
             drives_enable=st.drives_enabled,
             input_torque_set_nm=st.input_torque_nm,
             output_speed_set_rad_s=st.output_speed_rad_s,
+            oil_set_point_c=p.effects.oil.set_point_c,
         )
+        self._oil_set = p.effects.oil.set_point_c
         po = self.plc.start(0.0, self.plc_in)
         self.inputs = PlantInputs(
             (0.0,) * len(names),
@@ -156,7 +158,8 @@ class Station:
 
         Names: a PLC command as ``plc.<command>`` (or the aliases ``input_torque_nm``,
         ``output_speed_rad_s``, ``pump_on``, ``drives_enabled``), ``gear`` (a gear or
-        ``none``), ``pressure_bar.<element>`` (a TCU pressure command).
+        ``none``), ``pressure_bar.<element>`` (a TCU pressure command), ``park_request``
+        (the TCU's park command: P or not P).
 
         :raises InvalidValueError: naming the signal and its range (the fieldbus refuses the same).
         :raises UnknownSignalError: listing the settable names.
@@ -169,6 +172,11 @@ class Station:
         if name == "gear":
             gear = self.catalog.get("gear", ("tcu.command",)).check(value)
             self._set_command(self.gear_pressures(None if gear == "none" else str(gear)))
+            return
+        if name == "park_request":
+            park = bool(self.catalog.get(name, ("tcu.command",)).check(value))
+            cur = self.tcu.command or TcuCommand((0.0,) * len(self._names))
+            self.tcu.manual(replace(cur, park_request=park))
             return
         if name.startswith("pressure_bar."):
             if name not in self._rx_pressures:
@@ -184,7 +192,7 @@ class Station:
             return
         raise UnknownSignalError(
             f"unknown parameter {name!r}; settable: input_torque_nm, output_speed_rad_s, "
-            "pump_on, drives_enabled, gear, pressure_bar.<element>, "
+            "pump_on, drives_enabled, gear, pressure_bar.<element>, park_request, "
             f"plc.<{'|'.join(INPUT_NAMES)}>"
         )
 
@@ -258,6 +266,7 @@ class Station:
                 "drives_enabled": self.inputs.drives_enabled,
                 "input_torque_nm": self.inputs.input_torque_set_nm,
                 "output_speed_rad_s": self.inputs.output_speed_set_rad_s,
+                "park_request": self.inputs.park_request,
             },
             "plc": {
                 "mode": self.plc.mode.name,
@@ -281,6 +290,7 @@ class Station:
             },
             "w_in_rad_s": out.w_in_rad_s if out else 0.0,
             "w_out_rad_s": out.w_out_rad_s if out else 0.0,
+            "park_state": out.park_state if out else "out",
         }
 
     # -- the cycle -----------------------------------------------------------------------
@@ -308,8 +318,12 @@ class Station:
                     tuple(values[n] for n in self._rx_pressures),
                     bool(values.get("pump_enable", 1.0)),
                     int(values.get("eol_mode", 1.0)),
+                    bool(values.get("park_request", 0.0)),
                 )
         po = self.plc.scan(t, self.plc_in, self._plc_view(self.last))
+        if self.plc_in.oil_set_point_c != self._oil_set:  # the bench's oil conditioning
+            self._oil_set = self.plc_in.oil_set_point_c
+            self.plant.set_oil_set_point(self._oil_set)
         valves, pump = self.tcu.step(t, command, tcu_view)
         self.inputs = PlantInputs(
             valves,
@@ -317,6 +331,7 @@ class Station:
             po.drives_enabled,
             po.input_torque_set_nm,
             po.output_speed_set_rad_s,
+            self.tcu.park_request(),
         )
 
     def plant_done(self, out: PlantOutputs, k: int) -> None:
@@ -351,7 +366,7 @@ class Station:
 
     def _set_command(self, pressures: tuple[float, ...]) -> None:
         cur = self.tcu.command or TcuCommand((0.0,) * len(self._names))
-        self.tcu.manual(TcuCommand(pressures, cur.pump_enable, cur.eol_mode))
+        self.tcu.manual(TcuCommand(pressures, cur.pump_enable, cur.eol_mode, cur.park_request))
 
     def _tcu_view(self, out: PlantOutputs | None) -> PlantOutputs | None:
         """Return what the transmission's own speed sensors tell the TCU (dropouts read 0)."""
