@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from bench_server.config.sensors import sensors_problems
 from bench_server.config.park_lock import park_lock_problems
+from bench_server.config.sensors import sensors_problems
 from bench_server.plant.poles import euler_check, k_pi_min, kpki_poles
 
 if TYPE_CHECKING:
