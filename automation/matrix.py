@@ -29,7 +29,7 @@ GOOD = ("none", "")
 
 
 def free_port() -> int:
-    """A free TCP port on 127.0.0.1."""
+    """Return a free TCP port on 127.0.0.1."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
@@ -79,13 +79,18 @@ class Server:
 
     def request(self, cmd: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
         """One control request (JSON over ZeroMQ REQ/REP)."""
-        with zmq.Context.instance().socket(zmq.REQ) as s:
+        s: zmq.Socket[bytes] = zmq.Context.instance().socket(zmq.REQ)
+        try:
             s.setsockopt(zmq.LINGER, 0)
             s.setsockopt(zmq.RCVTIMEO, round(timeout_s * 1000))
             s.connect(self.control)
             s.send_json(cmd)
-            reply: dict[str, Any] = s.recv_json()  # type: ignore[assignment]
+            reply = s.recv_json()
+            if not isinstance(reply, dict):
+                raise RuntimeError(f"control reply is no JSON object: {reply!r}")
             return reply
+        finally:
+            s.close()
 
     def automation(self, plan: Path, name: str) -> tuple[int, dict[str, Any], str]:
         """Run the whole plan against this server; exit code, JSON result, console text."""
@@ -122,7 +127,7 @@ class Row:
 
 
 def failing(res: dict[str, Any]) -> set[str]:
-    """The names of the procedures that did not pass."""
+    """Return the names of the procedures that did not pass."""
     return {p["name"] for p in res["procedures"] if not p["passed"]}
 
 
@@ -180,7 +185,7 @@ def measure(
 
 
 def markdown(rows: dict[tuple[str, str], Row], procedures: Sequence[str]) -> str:
-    """The matrix as a Markdown table: ✗ where a procedure failed."""
+    """Return the matrix as a Markdown table: ✗ where a procedure failed."""
     head = "| defect | " + " | ".join(procedures) + " |"
     lines = [head, "|" + "---|" * (len(procedures) + 1)]
     for (kind, element), row in rows.items():

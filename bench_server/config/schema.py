@@ -14,7 +14,6 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
-from bench_server.config.park_lock import ParkLockConfig
 from bench_server.config.effects import (
     DragConfig,
     FrictionCharacteristicConfig,
@@ -23,6 +22,7 @@ from bench_server.config.effects import (
     ShaftsConfig,
     SupplyConfig,
 )
+from bench_server.config.park_lock import ParkLockConfig
 from bench_server.config.server import (
     CanConfig,
     ControlConfig,

@@ -25,6 +25,8 @@ def test_each_defect_changes_only_its_element(bench_params: BenchParams) -> None
         if kind == "speed_sensor_dropout":
             assert apply(bench_params, [Defect(kind, "input")]) == bench_params
             continue
+        if kind in ("dragging_clutch", "worn_pump"):  # effect parameters: test_effects.py
+            continue
         bad = apply(bench_params, [Defect(kind, EL)])
         others = [e for i, e in enumerate(bad.elements) if i != k]
         assert others == [e for i, e in enumerate(bench_params.elements) if i != k]
