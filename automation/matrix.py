@@ -87,7 +87,7 @@ class Server:
             s.send_json(cmd)
             reply = s.recv_json()
             if not isinstance(reply, dict):
-                raise RuntimeError(f"control reply is no JSON object: {reply!r}")
+                raise TypeError(f"control reply is no JSON object: {reply!r}")
             return reply
         finally:
             s.close()
