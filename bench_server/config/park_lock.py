@@ -3,7 +3,7 @@
 Defaults are estimates for a 9-tooth park gear of a passenger-car automatic (docs/models.md,
 "Park lock"): seats below ``gap_angle_rad / drop_time_s = 10 rad/s`` (95 rpm at the output,
 about 4 km/h), holds well beyond the 760-880 N*m of a 2.5 t car on a 30 % grade, and the
-actuator can pull the pawl out up to about 980 N*m.  ``enabled`` is false for now: the plant
+actuator can pull the pawl out up to about 980 N*m.  ``enabled = false`` (configs/paper.toml): the plant
 then runs exactly as without a park lock.
 """
 
@@ -24,7 +24,7 @@ class ParkLockConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
-    enabled: bool = Field(False, description="model the park lock (false: plant unchanged)")
+    enabled: bool = Field(True, description="model the park lock (false: plant unchanged)")
     teeth: int = Field(9, ge=2, le=60, description="teeth z of the park gear")
     gap_angle_rad: float = Field(
         0.2, gt=0.0, description="usable gap angle theta_gap the pawl can enter (rad)"

@@ -38,7 +38,7 @@ class SensorsConfig(_Model):
     """Speed sensors of the transmission (read by the TCU) and the dyno encoders (PLC)."""
 
     enabled: bool = Field(
-        False, description="TCU and PLC read sensors and encoders; false = exact plant speeds"
+        True, description="TCU and PLC read sensors and encoders; false = exact plant speeds"
     )
     input_teeth: int = Field(60, ge=1, le=1000, description="teeth of the input-speed wheel")
     output_teeth: int = Field(60, ge=1, le=1000, description="teeth of the output-speed wheel")

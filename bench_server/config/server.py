@@ -278,7 +278,9 @@ class PlcConfig(_Model):
     torque_ramp_nm_s: float = Field(1000.0, gt=0.0, description="input torque set-point ramp")
     stop_ramp_rad_s2: float = Field(400.0, gt=0.0, description="output speed ramp of a safe stop")
     zero_speed_rad_s: float = Field(1.0, gt=0.0, description="below this the drives switch off")
-    max_input_speed_rad_s: float = Field(700.0, gt=0.0, description="input overspeed interlock")
+    max_input_speed_rad_s: float = Field(
+        720.0, gt=0.0, description="input overspeed interlock (above the drive's own 700 limit)"
+    )
     max_output_speed_rad_s: float = Field(600.0, gt=0.0, description="output overspeed interlock")
     max_input_torque_nm: float = Field(400.0, gt=0.0, description="input overtorque interlock")
     max_output_torque_nm: float = Field(3000.0, gt=0.0, description="output overtorque interlock")

@@ -86,7 +86,7 @@ class PlcParams:
     torque_ramp_nm_s: float = 1000.0
     stop_ramp_rad_s2: float = 400.0
     zero_speed_rad_s: float = 1.0
-    max_input_speed_rad_s: float = 700.0
+    max_input_speed_rad_s: float = 720.0
     max_output_speed_rad_s: float = 600.0
     max_input_torque_nm: float = 400.0
     max_output_torque_nm: float = 3000.0
