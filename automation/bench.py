@@ -117,9 +117,15 @@ class Plc:
 
     def line_pressure_bar(self) -> float:
         """Line pressure at the transmission's test port (bar)."""
-        regs = self._call("read_input_registers", 26, count=2).registers
+        regs = self._call("read_input_registers", 30, count=2).registers
         value: float = struct.unpack(">f", struct.pack(">HH", regs[0], regs[1]))[0]
         return value
+
+    def park(self) -> tuple[float, int]:
+        """Return the torque the park pawl holds (N*m) and its ratchet count (input 26-28)."""
+        regs = self._call("read_input_registers", 26, count=3).registers
+        torque: float = struct.unpack(">f", struct.pack(">HH", regs[0], regs[1]))[0]
+        return torque, int(regs[2])
 
     def actuals(self) -> PlcActuals:
         """Read speeds, torques, status, fault, mode and the clutch pressures."""

@@ -28,6 +28,25 @@ OPTIONS = (
 )
 
 
+def _matrix(args: argparse.Namespace) -> int:
+    from automation.matrix import markdown, measure, parse_defect
+
+    try:
+        plan = load_plan(args.plan)
+        defects = [parse_defect(d) for d in args.defect]
+    except (PlanError, ValueError) as err:
+        print(f"bench-automation: {err}", file=sys.stderr)
+        return 2
+    rows = measure(Path(args.plan), defects, workers=args.workers)
+    print(markdown(rows, plan.procedures))
+    if args.json:
+        data = [
+            {"kind": k, "element": e, "failing": sorted(r.failing)} for (k, e), r in rows.items()
+        ]
+        Path(args.json).write_text(json.dumps(data, indent=2))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Exit 0 when every procedure passed, 1 when one failed, 2 when the plan or bench is bad."""
     ap = argparse.ArgumentParser(prog="bench-automation", description=__doc__)
@@ -40,7 +59,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     r.add_argument("--only", metavar="P,Q", help="run only these procedures (comma-separated)")
     for flag, attr, _ in OPTIONS:
         r.add_argument(flag, dest=attr, type=int if flag.endswith("port") else str)
+    m = sub.add_parser("matrix", help="measure a plan's detection matrix on local servers")
+    m.add_argument("plan", metavar="PLAN", help="test plan (TOML)")
+    m.add_argument("--defect", action="append", default=[], metavar="KIND:ELEMENT",
+                   help="a UUT defect to inject (repeat); the good unit always runs")  # fmt: skip
+    m.add_argument("--workers", type=int, default=1, help="servers at once (default 1)")
+    m.add_argument("--json", metavar="FILE", help="write the matrix as JSON")
     args = ap.parse_args(argv)
+    if args.command == "matrix":
+        return _matrix(args)
     over = {d: getattr(args, a) for _, a, d in OPTIONS if getattr(args, a) is not None}
     if args.only:
         over["procedures"] = [p.strip() for p in args.only.split(",") if p.strip()]

@@ -16,6 +16,7 @@ import sys
 import tempfile
 import threading
 import time
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -104,6 +105,9 @@ class Server:
         if not out.exists():
             raise RuntimeError(f"the automation wrote no result: {p.stdout}{p.stderr}")
         res: dict[str, Any] = json.loads(out.read_text())
+        failures = sum(int(s.get("failures", 0)) for s in ET.parse(junit).getroot())
+        if (failures == 0) != res["passed"] or res["passed"] != (p.returncode == 0):
+            raise RuntimeError(f"JUnit ({failures} failures), JSON and exit code disagree")
         return p.returncode, res, p.stdout
 
     def stop(self) -> None:
@@ -124,6 +128,7 @@ class Row:
     failing: set[str]
     passed: bool
     text: str
+    result: dict[str, Any]
 
 
 def failing(res: dict[str, Any]) -> set[str]:
@@ -142,7 +147,7 @@ def _run_one(server: Server, plan: Path, defect: tuple[str, str]) -> Row:
     finally:
         if defect != GOOD:
             server.request({"cmd": "inject_fault", "fault": "none"})
-    return Row(failing(res), bool(res["passed"]), text)
+    return Row(failing(res), bool(res["passed"]), text, res)
 
 
 def measure(

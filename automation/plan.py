@@ -142,6 +142,18 @@ class PumpCheck(_M):
     min_line_bar: float = 15.0
 
 
+class ParkLock(_M):
+    """Park lock: engage at crawl speed, hold, release under load, no lock above ratcheting."""
+
+    crawl_rad_s: float = 6.0
+    hold_push_rad_s: float = 0.5
+    hold_s: float = 2.5
+    min_hold_nm: float = 600.0
+    max_hold_speed_rad_s: float = 0.2
+    ratchet_rad_s: float = 20.0
+    timeout_ms: int = 1500
+
+
 class Plan(_M):
     """A whole test plan."""
 
@@ -163,6 +175,7 @@ class Plan(_M):
     oil_check: OilCheck = OilCheck()
     drag_test: DragTest = DragTest()
     pump_check: PumpCheck = PumpCheck()
+    park_lock: ParkLock = ParkLock()
 
 
 class PlanError(ValueError):
@@ -220,5 +233,5 @@ def load_plan(path: str | Path, **overrides: object) -> Plan:
 
 PROCEDURE_NAMES = (
     "init", "oil_check", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
-    "load_reversal", "speed_sensors", "drag_test", "pump_check",
+    "load_reversal", "speed_sensors", "drag_test", "pump_check", "park_lock",
 )  # fmt: skip

@@ -15,6 +15,8 @@
 * ``oil_check``: precondition: the oil conditioned to the plan's temperature (Modbus).
 * ``drag_test``: per gear, input torque 0 and the output speed-controlled: the drag torque
   referred to the input, against a limit per gear.
+* ``park_lock``: in neutral, UDS 0x0203: P seats at crawl speed, holds the output machine's
+  push, releases under that load, and ratchets (never seats) well above the ratchet speed.
 * ``pump_check``: electric pump off, input at a low speed: the line pressure the mechanical
   pump holds.
 """
@@ -181,6 +183,7 @@ def overlap_upshift(b: Bench) -> list[Step]:
     c = b.plan.overlap_upshift
     code = {"R": 10}
     b.tcu.gear(c.from_gear, b.plan.init.hold_bar)
+    oil = _conditioned(b, "oil temperature before the shift")  # the fill time depends on it
     b.wait(1.0)
     before = b.plc.actuals().t_out_nm
     torques: list[float] = []
@@ -216,6 +219,7 @@ def overlap_upshift(b: Bench) -> list[Step]:
     b.tcu.gear(c.to_gear, b.plan.init.hold_bar)
     b.wait(0.5)
     return [
+        oil,
         Step(f"{c.from_gear}->{c.to_gear} tau {c.tau_ms} ms synchronised", float(status == 0),
              1.0, 1.0),
         Step("synchronisation time", float(sync_ms) if status == 0 else None,
@@ -272,13 +276,18 @@ def speed_sensors(b: Bench) -> list[Step]:
     return steps
 
 
-def oil_check(b: Bench) -> list[Step]:
-    """Precondition: the oil conditioned to the plan's temperature before anything is judged."""
+def _conditioned(b: Bench, label: str = "oil temperature") -> Step:
+    """Wait until the oil is in the plan's window (the tests before may have heated it)."""
     c = b.plan.oil_check
     b.plc.oil_set_point(c.set_point_c)
     lo, hi = c.window_c
     _wait_for(lambda: lo <= b.plc.oil_c() <= hi, c.timeout_s)
-    return [Step("oil temperature", b.plc.oil_c(), lo, hi, "degC")]
+    return Step(label, b.plc.oil_c(), lo, hi, "degC")
+
+
+def oil_check(b: Bench) -> list[Step]:
+    """Precondition: the oil conditioned to the plan's temperature before anything is judged."""
+    return [_conditioned(b)]
 
 
 def drag_test(b: Bench) -> list[Step]:
@@ -288,8 +297,8 @@ def drag_test(b: Bench) -> list[Step]:
     what a speed-controlled input machine would measure.
     """
     c = b.plan.drag_test
+    steps = [_conditioned(b, "oil temperature before the drag test")]  # drag ~ viscosity
     b.plc.input_torque(0.0)
-    steps = []
     for g, limit in c.max_input_torque_nm.items():
         ratio = b.plan.ratios[g]
         b.tcu.gear(g, b.plan.init.hold_bar)
@@ -323,6 +332,57 @@ def pump_check(b: Bench) -> list[Step]:
                  c.min_line_bar, None, "bar")]  # fmt: skip
 
 
+def _park(client: object, request: bool, timeout_ms: int) -> tuple[int, int, int]:
+    """UDS 0x0203: P or not P; return (status, engaged, ratchets during the routine)."""
+    opt = bytes((int(request),)) + timeout_ms.to_bytes(2, "big")
+    resp = client.start_routine(0x0203, data=opt)  # type: ignore[attr-defined]
+    status, engaged, _state, ratchets, _ms, _torque = struct.unpack(
+        ">BBBHHh", resp.service_data.routine_status_record
+    )
+    return status, engaged, ratchets
+
+
+def park_lock(b: Bench) -> list[Step]:
+    """Park lock in neutral, the output machine turning the output shaft.
+
+    P at crawl speed must seat; the output machine then pushes against the lock, which must
+    hold without the shaft turning; not P under that load must release; P well above the
+    ratchet speed must ratchet and never seat.
+    """
+    c = b.plan.park_lock
+    b.plc.input_torque(0.0)
+    b.tcu.command({})  # neutral: every element open
+    b.plc.output_speed(c.crawl_rad_s)
+    b.wait(1.5)
+    steps = []
+    with b.tcu.uds() as client:
+        _unlocked(client)
+        status, engaged, _ = _park(client, True, c.timeout_ms)
+        steps.append(Step(f"seats at {c.crawl_rad_s:g} rad/s", float(engaged), 1.0, 1.0))
+        b.plc.output_speed(c.hold_push_rad_s)  # the speed loop winds up against the lock
+        b.wait(c.hold_s)
+        torque, _ = b.plc.park()
+        speed = abs(b.plc.actuals().w_out_rad_s)
+        steps.append(Step("holding torque", abs(torque), c.min_hold_nm, None, "N*m"))
+        steps.append(Step("output speed while held", speed, None, c.max_hold_speed_rad_s,
+                          "rad/s"))  # fmt: skip
+        status, engaged, _ = _park(client, False, c.timeout_ms)
+        released = float(status == 0 and not engaged)
+        steps.append(Step(f"releases under {abs(torque):.0f} N*m", released, 1.0, 1.0))
+        b.plc.output_speed(c.ratchet_rad_s)
+        b.wait(1.5)
+        status, engaged, ratchets = _park(client, True, c.timeout_ms)
+        steps.append(Step(f"no lock at {c.ratchet_rad_s:g} rad/s", float(engaged), 0.0, 0.0))
+        steps.append(Step(f"ratchets at {c.ratchet_rad_s:g} rad/s", float(ratchets), 1.0, None))
+        _park(client, False, c.timeout_ms)
+        client.change_session(1)  # the TCU takes the park command back
+    b.plc.output_speed(b.plan.init.output_speed_rad_s)
+    b.plc.input_torque(b.plan.init.input_torque_nm)
+    b.tcu.gear(b.plan.init.gear, b.plan.init.hold_bar)
+    b.wait(b.plan.init.settle_s + 1.0)
+    return steps
+
+
 def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
     """Run the named procedures in order; a procedure that raises records the error."""
     out: list[Procedure] = []
@@ -330,7 +390,7 @@ def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
     table: dict[str, Callable[[Bench], list[Step]]] = {
         "init": init, "plateau_check": plateau_check, "overlap_upshift": overlap_upshift,
         "load_reversal": load_reversal, "speed_sensors": speed_sensors, "oil_check": oil_check,
-        "drag_test": drag_test, "pump_check": pump_check,
+        "drag_test": drag_test, "pump_check": pump_check, "park_lock": park_lock,
     }  # fmt: skip
     for name in names:
         t0 = time.monotonic()

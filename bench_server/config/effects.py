@@ -59,9 +59,9 @@ class OilConfig(_Model):
         80.0, ge=-40.0, le=150.0, description="conditioning set point (degC; PLC tag)"
     )
     initial_c: float = Field(80.0, ge=-40.0, le=150.0, description="temperature at start")
-    conditioning_w_k: float = Field(500.0, ge=0.0, description="conditioning gain (W/K)")
-    heater_w: float = Field(3000.0, ge=0.0, description="largest heating power (W)")
-    cooler_w: float = Field(5000.0, ge=0.0, description="largest cooling power (W)")
+    conditioning_w_k: float = Field(2000.0, ge=0.0, description="conditioning gain (W/K)")
+    heater_w: float = Field(6000.0, ge=0.0, description="largest heating power (W)")
+    cooler_w: float = Field(10_000.0, ge=0.0, description="largest cooling power (W)")
     reference_c: float = Field(
         80.0, ge=-40.0, le=150.0, description="temperature at which t_gap and mu hold"
     )

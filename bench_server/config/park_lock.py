@@ -3,8 +3,8 @@
 Defaults are estimates for a 9-tooth park gear of a passenger-car automatic (docs/models.md,
 "Park lock"): seats below ``gap_angle_rad / drop_time_s = 10 rad/s`` (95 rpm at the output,
 about 4 km/h), holds well beyond the 760-880 N*m of a 2.5 t car on a 30 % grade, and the
-actuator can pull the pawl out up to about 980 N*m.  ``enabled = false`` (configs/paper.toml): the plant
-then runs exactly as without a park lock.
+actuator can pull the pawl out up to about 980 N*m.  ``enabled = false`` (configs/paper.toml):
+the plant then runs exactly as without a park lock.
 """
 
 from __future__ import annotations

@@ -23,6 +23,9 @@ sensor_wrong_teeth       1.1        (``[sensors]`` on) the wheel has ``factor`` 
                                     the TCU reads ``z_real / z_cfg`` times the speed
 dragging_clutch          0.25       the element's clearance scales by ``factor``: its drag
                                     rises by ``1/factor`` (needs ``[drag]``)
+weak_park_spring         0.3        ``element = "park"``: the pawl spring's force scales by
+                                    ``factor``, its drop time by ``1/sqrt(factor)`` (needs
+                                    ``[park_lock]``): the ratchet speed falls
 worn_pump                0.5        ``element = "pump"``: the mechanical pump's volumetric
                                     efficiency scales by ``factor`` (needs ``[supply]``)
 =======================  =========  =========================================================
@@ -55,6 +58,7 @@ KINDS: dict[str, float | None] = {
     "sensor_wrong_teeth": 1.1,
     "dragging_clutch": 0.25,
     "worn_pump": 0.5,
+    "weak_park_spring": 0.3,
 }
 SENSORS = ("input", "output", "intermediate")
 #: the defects of a speed sensor (the plant is unchanged; ``element`` names the sensor)
@@ -85,9 +89,10 @@ class Defect:
             raise BenchValueError(f"unknown defect {self.kind!r}; defects: {', '.join(KINDS)}")
         if self.kind in SENSOR_KINDS:
             return self._sensor_checked()
-        if self.kind == "worn_pump":
-            if self.element != "pump":
-                raise BenchValueError(f'worn_pump needs element = "pump", got {self.element!r}')
+        if self.kind in ("worn_pump", "weak_park_spring"):
+            want = "pump" if self.kind == "worn_pump" else "park"
+            if self.element != want:
+                raise BenchValueError(f'{self.kind} needs element = "{want}", got {self.element!r}')
         elif self.element not in element_names:
             raise BenchValueError(
                 f"{self.kind} needs a shift element ({', '.join(element_names)}), "
@@ -155,7 +160,7 @@ def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
     """
     names = params.train.element_names
     elements = list(params.elements)
-    ef = params.effects
+    ef, park = params.effects, params.park
     for d in defects:
         d = d.checked(names)
         if d.kind in SENSOR_KINDS:
@@ -166,7 +171,11 @@ def apply(params: BenchParams, defects: Sequence[Defect]) -> BenchParams:
             ef = replace(ef, drag=replace(ef.drag, clearance_factor=gaps))
         elif d.kind == "worn_pump":
             ef = replace(ef, supply=replace(ef.supply, pump_factor=d.factor))
+        elif d.kind == "weak_park_spring":
+            pk = params.park
+            spring = pk.spring_force_n * d.factor
+            park = replace(pk, spring_force_n=spring, drop_time_s=pk.drop_time_s / d.factor**0.5)
         else:
             k = _element(d, names)
             elements[k] = _with(elements[k], d)
-    return replace(params, elements=tuple(elements), effects=ef)
+    return replace(params, elements=tuple(elements), effects=ef, park=park)

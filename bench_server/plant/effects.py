@@ -44,9 +44,9 @@ class OilParams:
     capacity_j_k: float = 20_000.0
     set_point_c: float = 80.0
     initial_c: float = 80.0
-    conditioning_w_k: float = 500.0
-    heater_w: float = 3000.0
-    cooler_w: float = 5000.0
+    conditioning_w_k: float = 2000.0
+    heater_w: float = 6000.0
+    cooler_w: float = 10_000.0
     reference_c: float = 80.0
     fill_exponent: float = 0.4
 

@@ -190,16 +190,16 @@ class BatchBench:
 
         The state is kept.
 
-        Only the per-element parameters change in place (``coeffs.actuator``, ``.valve``,
-        ``.element``, ``.mu``: actuator, valve, friction coefficients).  The gear train and
-        the dynos must be the same.
+        Only the per-element and effect parameters change in place (``coeffs.actuator``,
+        ``.valve``, ``.element``, ``.mu``, ``.fx``, ``.dr``, ``.eta``, ``.mu_t``, ``.park``).
+        The gear train and the dynos must be the same.
 
         :raises BenchValueError: if the gear train differs or a table changes its length.
         """
         if params.train != self.params.train:
             raise BenchValueError("set_params cannot change the gear train")
         new = pack(params, self.mx)
-        names = ("actuator", "valve", "element", "mu", "fx", "dr", "eta", "mu_t")
+        names = ("actuator", "valve", "element", "mu", "fx", "dr", "eta", "mu_t", "park")
         for name in names:
             old, arr = getattr(self.coeffs, name), getattr(new, name)
             if arr.shape != old.shape:

@@ -38,7 +38,7 @@ class _Row:
     def set_params(self, params: BenchParams) -> None:
         # one unit under test for the whole sweep: every row asks for the same elements
         old = self.batch.params
-        if (params.elements, params.effects) != (old.elements, old.effects):
+        if (params.elements, params.effects, params.park) != (old.elements, old.effects, old.park):
             self.batch.set_params(params)
 
     def set_oil_set_point(self, t_c: float) -> None:
