@@ -326,7 +326,8 @@ def test_inject_fault_adds_replaces_and_clears_defects(params: BenchParams) -> N
     r = server.station.apply(InjectFault(cmd="inject_fault", fault="none"))
     assert r["uut"]["defects"] == []
     assert plant.coeffs.element[k, E_MUS] == pytest.approx(mu)
-    server.cycle(2)
+    for c in range(2, 80):  # the pulse wheel's edges again: 3 TCU samples of 20 ms
+        server.cycle(c)
     assert server.station.tcu.status(server.station._w_int, 1)["w_in_rpm"] > 900.0
 
 

@@ -29,7 +29,7 @@ def test_a_bad_plan_names_the_field(tmp_path: Path) -> None:
     )
     with pytest.raises(PlanError, match=r"bad.toml: ratio_check.tolerance: "):
         load_plan(bad)
-    bad.write_text(PLAN.read_text().replace('"init", "ratio_check"', '"init", "paint_check"'))
+    bad.write_text(PLAN.read_text().replace('"init", "oil_check"', '"init", "paint_check"'))
     with pytest.raises(PlanError, match="unknown \\['paint_check'\\]"):
         load_plan(bad)
 

@@ -18,7 +18,9 @@ from typing import TYPE_CHECKING, Any
 
 import pytest
 
-from tests.automation.test_eol_smoke import PLAN, ROOT, Server
+from automation.matrix import Server
+from bench_server.config.loader import load_config
+from tests.automation.test_eol_smoke import PLAN, ROOT
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -30,8 +32,10 @@ STEPS = (
 )  # fmt: skip
 #: the routine answers its sync time in whole ms from its own cycle count; the two benches
 #: reach the shift's operating point by different paths (reset vs init ramps), so the state
-#: at the routine start differs in its last digits -- a few cycles, not tens
-SYNC_AGREEMENT_MS = 5.0
+#: at the routine start differs in its last digits -- a few cycles, not tens; and the TCU
+#: sees synchronisation through its speed sensors, sampled every 20 ms on a grid whose phase
+#: to the routine's start differs between the two benches: one sample period more
+SYNC_AGREEMENT_MS = 5.0 + 1e3 * load_config().sensors.sample_period_s
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +63,8 @@ def protocol(server: Server, tmp: Path, tau: int) -> dict[str, Any]:
     init, shift = json.loads(out.read_text())["procedures"]
     assert init["passed"], init
     assert shift["error"] is None, shift
-    steps = shift["steps"]
+    # the shift's own steps (its oil precondition is no verdict of the sweep's)
+    steps = [s for s in shift["steps"] if not s["name"].startswith("oil temperature")]
     return {
         **{name: s["passed"] for name, s in zip(STEPS, steps, strict=True)},
         "sync_time_ms": steps[1]["value"],

@@ -1,6 +1,7 @@
 """Table 2 as a bench measures it: the ratios from the dyno encoders and the TCU's sensors.
 
-``experiment ratios --sensors`` reads the same runs through the ``[sensors]`` sensors: each
+``experiment ratios`` (sensors on by default, ``--sensors`` forces them) reads the same runs
+through the ``[sensors]`` sensors: each
 static ratio from measured speeds must lie within the tolerance their resolution allows
 (``|design| (q_in + q_out)``), and the plant's own figures stay those of the plain run.
 """
@@ -17,9 +18,11 @@ SIGNALS = ("encoder", "tcu")
 
 
 @pytest.fixture(scope="module")
-def both() -> tuple[dict, dict]:
-    return cli_json("experiment", "ratios", "--json"), cli_json(
-        "experiment", "ratios", "--json", "--sensors"
+def both(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict]:
+    off = tmp_path_factory.mktemp("ratios") / "off.toml"
+    off.write_text("[sensors]\nenabled = false\n")  # the default bench, exact speeds only
+    return cli_json("experiment", "ratios", "--config", str(off), "--json"), cli_json(
+        "experiment", "ratios", "--json"
     )
 
 

@@ -9,6 +9,7 @@ import pytest
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
 from bench_server.core.errors import ConfigError
+from tests.helpers.configs import PAPER
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -23,8 +24,11 @@ def refused(tmp_path: Path, text: str) -> ConfigError:
     return info.value
 
 
-def test_park_lock_is_off_by_default_and_reaches_the_plant(tmp_path: Path) -> None:
-    assert not load_config().park_lock.enabled
+def test_park_lock_is_on_by_default_off_on_the_paper_bench_and_reaches_the_plant(
+    tmp_path: Path,
+) -> None:
+    assert load_config().park_lock.enabled
+    assert not load_config(PAPER).park_lock.enabled
     path = tmp_path / "bench.toml"
     path.write_text("[park_lock]\nenabled = true\nteeth = 11\n", encoding="utf-8")
     park = load_bench_params(load_config(path), path).park

@@ -9,15 +9,17 @@ import pytest
 from bench_server.config import load_config
 from bench_server.config.sensors import sensing_params
 from bench_server.core.errors import ConfigError
+from tests.helpers.configs import PAPER
 
 if TYPE_CHECKING:
     from pathlib import Path
 
 
-def test_defaults_are_off_with_the_tcu_sensor_and_encoder_figures() -> None:
+def test_defaults_are_on_with_the_tcu_sensor_and_encoder_figures() -> None:
     cfg = load_config()
-    assert cfg.sensors.enabled is False
-    assert sensing_params(cfg) is None
+    assert cfg.sensors.enabled is True
+    assert load_config(PAPER).sensors.enabled is False
+    assert sensing_params(load_config(PAPER)) is None
     sp = sensing_params(cfg, force=True)
     assert sp is not None
     assert [s.teeth for s in sp.tcu] == [60, 60, 60]

@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 
 RPM = 60.0 / (2.0 * math.pi)
 ON = {"sensors.enabled": (True, "test")}
+OFF = {"sensors.enabled": (False, "test")}
 
 
 def station(cfg: BenchConfig, params: BenchParams) -> Station:
@@ -69,7 +70,7 @@ def test_tcu_speeds_are_the_sensors_readings_of_the_plant_speeds(bench_params: B
 
 
 def test_with_sensors_off_everything_reads_the_plant(bench_params: BenchParams) -> None:
-    st = station(load_config(), bench_params)
+    st = station(load_config(overrides=OFF), bench_params)
     assert st.sensing is None
     speeds = run(st, 50)
     status = st.tcu.status(st._w_int, 1)  # what the TCU was given in the last cycle's start
@@ -112,11 +113,14 @@ def test_wrong_teeth_and_missing_tooth_reach_the_tcu(bench_params: BenchParams) 
 
 
 def test_wheel_defects_need_sensors_on(bench_params: BenchParams) -> None:
-    st = station(load_config(), bench_params)
+    st = station(load_config(overrides=OFF), bench_params)
     with pytest.raises(InvalidValueError, match=r"need \[sensors\] on"):
         st.apply(InjectFault(fault="sensor_missing_tooth", element="output"))
     cfg = load_config(
-        overrides={"uut.defects": ([{"kind": "sensor_wrong_teeth", "element": "input"}], "t")}
+        overrides={
+            **OFF,
+            "uut.defects": ([{"kind": "sensor_wrong_teeth", "element": "input"}], "t"),
+        }
     )
     with pytest.raises(ConfigError) as info:
         station_parts(cfg, bench_params, FastBench(bench_params))

@@ -23,9 +23,14 @@ from bench_server.sweep.overlap import PARAMS, OverlapUpshift
 ROOT = Path(__file__).resolve().parents[2]
 
 
+SENSORS_OFF = "[sensors]\nenabled = false\n"
+
+
 @pytest.fixture(scope="module")
 def bench() -> tuple[Any, Any]:
-    cfg = load_config(None)
+    # the TCU reads exact shaft speeds here: the kernel-alone references below do too (the
+    # sweep with the speed sensors on: tests/sweep/test_tie_up.py)
+    cfg = load_config(None, {"sensors.enabled": (False, "test")})
     return cfg, load_bench_params(cfg, None)
 
 
@@ -167,6 +172,10 @@ def test_timeouts_name_the_step_that_did_not_finish(bench: tuple[Any, Any]) -> N
 
 def test_the_shift_waits_for_the_speed_and_a_plc_trip_fails(bench: tuple[Any, Any]) -> None:
     cfg, params = bench
+    # the interlock at the input drive's own limit (the default sits 20 rad/s above it)
+    cfg = cfg.model_copy(
+        update={"plc": cfg.plc.model_copy(update={"max_input_speed_rad_s": 700.0})}
+    )
     base, fast, trip, short = run_chunk(
         cfg, params, Shift(),
         [(0, {}), (1, {"output_speed_rad_s": 200.0}), (2, {"output_speed_rad_s": 300.0}),
@@ -197,7 +206,9 @@ def test_the_tester_beats_the_heartbeat_and_enables_the_drives(tmp_path: Path) -
 
 def test_a_uut_defect_of_the_config_is_swept_too(bench: tuple[Any, Any], tmp_path: Path) -> None:
     cfg_file = tmp_path / "slow.toml"
-    cfg_file.write_text('[uut]\ndefects = [{ kind = "slow_fill", element = "K27" }]\n')
+    cfg_file.write_text(
+        SENSORS_OFF + '[uut]\ndefects = [{ kind = "slow_fill", element = "K27" }]\n'
+    )
     cfg = load_config(str(cfg_file))
     (bad,) = run_chunk(cfg, load_bench_params(cfg, str(cfg_file)), Shift(), [(0, {})])
     (good,) = run_chunk(*bench, Shift(), [(0, {})])
@@ -242,7 +253,9 @@ def test_a_defect_factor_is_a_sweep_parameter(bench: tuple[Any, Any], tmp_path: 
     (ref_good,) = run_chunk(cfg, params, Shift(), [(0, {})])
     assert {**good, "slow_fill.K27": None} == {**ref_good, "slow_fill.K27": None}  # 1.0 = good
     cfg_file = tmp_path / "slow.toml"
-    cfg_file.write_text('[uut]\ndefects = [{ kind = "slow_fill", element = "K27" }]\n')
+    cfg_file.write_text(
+        SENSORS_OFF + '[uut]\ndefects = [{ kind = "slow_fill", element = "K27" }]\n'
+    )
     cfg2 = load_config(str(cfg_file))
     (ref_slow,) = run_chunk(cfg2, load_bench_params(cfg2, str(cfg_file)), Shift(), [(1, {})])
     assert {**slow, "slow_fill.K27": None} == {**ref_slow, "slow_fill.K27": None}  # 2.0 = default

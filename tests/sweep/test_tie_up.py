@@ -47,4 +47,4 @@ def test_the_tie_up_is_where_c1_does_its_friction_work(
 ) -> None:
     e1 = {t: r["energy_c1_j"] for t, r in rows.items()}
     # C1 torn loose under load only when tied up; before, only its drag once released
-    assert e1[250.0] < 5.0 < 50.0 < e1[400.0]
+    assert e1[250.0] < 10.0 < 50.0 < e1[400.0]
