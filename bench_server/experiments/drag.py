@@ -21,9 +21,17 @@ import numpy as np
 from bench_server.plant.effects import pack_effects
 from bench_server.plant.hydraulics import valve_command_for
 from bench_server.plant.kernel import BatchBench
-from bench_server.plant.models.effects import D_VISC, X_KAER, X_WCRIT
+from bench_server.plant.models.effects import (
+    D_VISC,
+    N_COLUMNS,
+    N_NU,
+    N_RHO,
+    N_TOIL,
+    X_KAER,
+    X_WCRIT,
+)
 from bench_server.plant.models.losses import drag_torque
-from bench_server.plant.models.oil import walther
+from bench_server.plant.models.oil import oil_properties, walther
 from bench_server.plant.models.pure import python
 
 if TYPE_CHECKING:
@@ -32,6 +40,7 @@ if TYPE_CHECKING:
     from bench_server.plant.bench import BenchParams
 
 DRAG = python(drag_torque)
+PROPERTIES = python(oil_properties)
 WALTHER = python(walther)
 SPEEDS = (0.0, 25.0, 50.0, 100.0, 150.0, 200.0, 300.0, 400.0, 600.0)
 
@@ -56,15 +65,15 @@ def _at(params: BenchParams, t_c: float) -> BenchParams:
 def element_drag(params: BenchParams, t_c: float) -> dict[str, list[float]]:
     """Return each element's drag torque (N*m) at the slip speeds :data:`SPEEDS`."""
     p = _at(params, t_c)
-    fx, dr, _, _ = pack_effects(p)
-    o = p.effects.oil
-    t = t_c if o.enabled else o.reference_c  # without the oil effect: the reference oil
-    nu = WALTHER(t, o.walther_a, o.walther_b)
-    rho = o.density_40c_kg_m3 - o.density_slope_kg_m3_k * (t - 40.0)
+    fx, dr, _, mu_t = pack_effects(p)
+    env = np.zeros(N_COLUMNS)  # the oil's properties at t_c, by the kernel's own function
+    env[N_TOIL] = t_c
+    PROPERTIES(fx, mu_t, env)
+    rho_nu = env[N_RHO] * env[N_NU] * 1e-6
     out: dict[str, list[float]] = {}
     for k, e in enumerate(p.elements):
         out[e.name] = [
-            float(DRAG(dr[k, D_VISC], rho * nu * 1e-6, w, fx[X_WCRIT], fx[X_KAER])) for w in SPEEDS
+            float(DRAG(dr[k, D_VISC], rho_nu, w, fx[X_WCRIT], fx[X_KAER])) for w in SPEEDS
         ]
     return out
 
