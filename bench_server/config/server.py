@@ -23,6 +23,10 @@ Signal = Literal[
     "park_torque_nm",
     "park_engaged",
     "park_ratchet_count",
+    "oil_temperature_c",
+    "line_pressure_bar",
+    "w_dyno_in_rad_s",
+    "w_dyno_out_rad_s",
 ]
 SIGNALS: tuple[str, ...] = get_args(Signal)
 
