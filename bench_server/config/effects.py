@@ -138,6 +138,23 @@ class ShaftsConfig(_Model):
     output_damping_nm_s_rad: float = Field(6.0, ge=0.0, description="output shaft c")
 
 
+class ElementCharacteristicConfig(_Model):
+    """One element's own mu_slip(slip) and stick level (its temperature factor is shared)."""
+
+    mu_static: float = Field(gt=0.0, description="stick level")
+    speed_rad_s: tuple[StrictFloat, ...] = Field(
+        min_length=1, strict=False, description="slip breakpoints"
+    )
+    mu: tuple[StrictFloat, ...] = Field(min_length=1, strict=False, description="mu_slip there")
+
+    @model_validator(mode="after")
+    def _table(self) -> Self:
+        _table(self.speed_rad_s, self.mu, "speed_rad_s")
+        if min(self.mu) <= 0.0:
+            raise BenchValueError("mu must be positive")
+        return self
+
+
 class FrictionCharacteristicConfig(_Model):
     """mu(slip, T) = mu_slip(slip) * factor(T) for every element (replaces the file's)."""
 
@@ -154,6 +171,9 @@ class FrictionCharacteristicConfig(_Model):
     )
     factor: tuple[StrictFloat, ...] = Field(
         (1.32, 1.0), min_length=1, strict=False, description="factor on mu there"
+    )
+    elements: dict[str, ElementCharacteristicConfig] = Field(
+        default_factory=dict, description="element name -> its own characteristic"
     )
 
     @model_validator(mode="after")

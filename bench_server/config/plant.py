@@ -109,7 +109,8 @@ def _element(cfg: BenchConfig, tc: TransmissionConfig, name: str) -> ShiftElemen
     e = tc.shift_elements[name]
     fc = cfg.friction_characteristic
     if fc.enabled:  # the configured characteristic replaces the transmission file's
-        mu_static, mu_slip = fc.mu_static, LookupTable(fc.speed_rad_s, fc.mu)
+        own = fc.elements.get(name, fc)
+        mu_static, mu_slip = own.mu_static, LookupTable(own.speed_rad_s, own.mu)
     else:
         mu_static, mu_slip = (
             e.mu_static,
@@ -144,6 +145,13 @@ def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -
             f"{cfg.plant.cycle_s:g} s is not a whole number of solver steps of {h:g} s",
         )
     di, do = cfg.dynos.input, cfg.dynos.output
+    for name in cfg.friction_characteristic.elements:
+        if name not in train.element_names:
+            raise ConfigError(
+                str(config_path or "<built-in defaults>"),
+                f"friction_characteristic.elements.{name}",
+                f"not an element of the transmission ({', '.join(train.element_names)})",
+            )
     if cfg.shafts.enabled:
         for field, reason in shaft_problems(
             cfg.shafts, train.reduced_inertia(), di.inertia_kg_m2, do.inertia_kg_m2, h

@@ -30,6 +30,8 @@ from bench_server.plant.ports import PlantInputs
 from tests.plant.test_kernel_units import gear_cmd
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from bench_server.plant.bench import BenchParams
 
 WALTHER, DRAG, THERMAL = python(walther), python(drag_torque), python(oil_temperature)
@@ -281,3 +283,26 @@ def test_dragging_clutch_and_worn_pump_change_only_their_parameter(
     assert p.elements == real_params.elements
     with pytest.raises(ValueError, match="worn_pump needs element = \"pump\", got 'K81'"):
         apply(real_params, [Defect("worn_pump", "K81")])
+
+
+def test_an_element_can_have_its_own_friction_characteristic(tmp_path: Path) -> None:
+    from bench_server.config import load_config
+    from bench_server.config.plant import load_bench_params
+    from bench_server.core.errors import ConfigError
+
+    path = tmp_path / "bench.toml"
+    path.write_text(
+        "[friction_characteristic.elements.K81]\n"
+        "mu_static = 0.14\nspeed_rad_s = [0.0, 50.0]\nmu = [0.12, 0.15]\n"
+    )
+    p = load_bench_params(load_config(path), path)
+    k = p.train.element_names.index("K81")
+    assert (p.elements[k].mu_static, p.elements[k].mu_slip.y) == (0.14, (0.12, 0.15))
+    others = [e for i, e in enumerate(p.elements) if i != k]
+    assert {(e.mu_static, e.mu_slip.y) for e in others} == {(0.12, (0.11, 0.12, 0.13, 0.135))}
+    path.write_text("[friction_characteristic.elements.K99]\nmu_static = 0.1\n"
+                    "speed_rad_s = [0.0]\nmu = [0.1]\n")  # fmt: skip
+    with pytest.raises(ConfigError) as err:
+        load_bench_params(load_config(path), path)
+    assert err.value.field == "friction_characteristic.elements.K99"
+    assert "not an element of the transmission" in err.value.reason
