@@ -25,7 +25,7 @@ def test_each_defect_changes_only_its_element(bench_params: BenchParams) -> None
         if kind in SENSOR_KINDS:  # the sensors' defects leave the plant as it is
             assert apply(bench_params, [Defect(kind, "input")]) == bench_params
             continue
-        if kind in ("dragging_clutch", "worn_pump"):  # effect parameters: test_effects.py
+        if kind in ("dragging_clutch", "worn_pump", "weak_park_spring"):  # test_effects.py
             continue
         bad = apply(bench_params, [Defect(kind, EL)])
         others = [e for i, e in enumerate(bad.elements) if i != k]

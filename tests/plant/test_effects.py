@@ -89,7 +89,8 @@ def test_the_sump_settles_at_the_set_point_and_the_plc_tag_moves_it(
         o = b.step(u)
     # steady state: P_loss = k (T - T_set) -> T a little above the set point
     p_loss = b.state.env[0, c.N_PFRIC] + b.state.env[0, c.N_PMESH]
-    assert o.oil_temperature_c == pytest.approx(60.0 + p_loss / 500.0, abs=0.05)
+    k_c = p.effects.oil.conditioning_w_k
+    assert o.oil_temperature_c == pytest.approx(60.0 + p_loss / k_c, abs=0.05)
 
 
 # -- drag ----------------------------------------------------------------------------
@@ -306,3 +307,15 @@ def test_an_element_can_have_its_own_friction_characteristic(tmp_path: Path) -> 
         load_bench_params(load_config(path), path)
     assert err.value.field == "friction_characteristic.elements.K99"
     assert "not an element of the transmission" in err.value.reason
+
+
+def test_a_weak_park_spring_drops_slower_and_lowers_the_ratchet_speed(
+    real_params: BenchParams,
+) -> None:
+    from bench_server.plant.defects import Defect, apply
+
+    good = real_params.park
+    bad = apply(real_params, [Defect("weak_park_spring", "park")]).park
+    assert bad.spring_force_n == pytest.approx(0.3 * good.spring_force_n)
+    assert bad.drop_time_s == pytest.approx(good.drop_time_s / math.sqrt(0.3))
+    assert bad.ratchet_speed_rad_s < 6.0 < good.ratchet_speed_rad_s  # the plan's crawl speed
