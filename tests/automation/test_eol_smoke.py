@@ -47,15 +47,16 @@ MATRIX = {
 }
 
 
-#: the matrix's 11 runs of the whole plan (~80 s each) take ~5 min on three servers at once:
-#: more than the suite's 300 s per test, which counts the module fixture's set-up
+#: the matrix's 11 runs of the whole plan (~80 s each) take ~7.5 min on two servers at once:
+#: more than the suite's 300 s per test, which counts the module fixture's set-up. (Three
+#: servers on the two cores took 5 min, but once starved a run into a PLC fault.)
 pytestmark = pytest.mark.timeout(1200)
 
 
 @pytest.fixture(scope="module")
 def matrix() -> dict[tuple[str, str], Row]:
-    """The plan on the good unit and on every defect, three servers at once (measured)."""
-    return measure(PLAN, list(MATRIX), workers=3)
+    """The plan on the good unit and on every defect, two servers at once (measured)."""
+    return measure(PLAN, list(MATRIX), workers=2)
 
 
 def test_the_good_unit_passes_every_procedure(matrix: dict[tuple[str, str], Row]) -> None:
