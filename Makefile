@@ -26,15 +26,17 @@ $(VENV)/.mutation: $(VENV)/.dev requirements-mutation.lock
 run: $(VENV)/.runtime
 	$(BIN)/bench-server run --config configs/default.toml
 
-# The paper's experiments, figures into $(OUT)/.
+# The paper's experiments on its ideal bench, the non-ideal bench's two, figures into $(OUT)/.
 experiments: $(VENV)/.runtime
-	$(BIN)/bench-server check-config configs/default.toml
-	$(BIN)/bench-server experiment friction --config configs/default.toml --out $(OUT)
-	$(BIN)/bench-server experiment friction-steps --config configs/default.toml --out $(OUT)
-	$(BIN)/bench-server experiment actuator --config configs/default.toml --out $(OUT)
-	$(BIN)/bench-server experiment ratios --config configs/default.toml --out $(OUT)
-	$(BIN)/bench-server experiment overlap-shift --config configs/default.toml --out $(OUT)
-	$(BIN)/bench-server sweep --config configs/default.toml --param tau=150:400:10 --out $(OUT)/sweep
+	$(BIN)/bench-server check-config configs/paper.toml
+	$(BIN)/bench-server experiment friction --config configs/paper.toml --out $(OUT)
+	$(BIN)/bench-server experiment friction-steps --config configs/paper.toml --out $(OUT)
+	$(BIN)/bench-server experiment actuator --config configs/paper.toml --out $(OUT)
+	$(BIN)/bench-server experiment ratios --config configs/paper.toml --out $(OUT)
+	$(BIN)/bench-server experiment overlap-shift --config configs/paper.toml --out $(OUT)
+	$(BIN)/bench-server sweep --config configs/paper.toml --param tau=150:400:10 --out $(OUT)/sweep
+	$(BIN)/bench-server experiment drag --out $(OUT)
+	$(BIN)/bench-server experiment park-lock --out $(OUT)
 
 lint: $(VENV)/.dev
 	$(BIN)/ruff check bench_server automation tests tools
