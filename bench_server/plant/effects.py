@@ -126,14 +126,6 @@ class EffectsParams:
     shafts: ShaftParams = field(default_factory=ShaftParams)
     friction: FrictionCharacteristicParams = field(default_factory=FrictionCharacteristicParams)
 
-    @property
-    def any(self) -> bool:
-        """Whether any effect is on."""
-        return any(
-            e.enabled
-            for e in (self.oil, self.drag, self.losses, self.supply, self.shafts, self.friction)
-        )
-
 
 def pack_effects(p: BenchParams) -> tuple[NDArray[F64], NDArray[F64], NDArray[F64], NDArray[F64]]:
     """Return ``(fx, dr, eta, mu_t)`` for the kernel (columns in models/effects.py)."""
