@@ -1,0 +1,1 @@
+"""Communication faults: impairments of the bench's transports, declared, scheduled, seeded."""
