@@ -52,6 +52,8 @@ RUN_OPTIONS: tuple[Option, ...] = (
         negatable=True,
     ),
     Option("--loop", "runtime.realtime.event_loop", "event loop", choices=("uvloop", "asyncio")),
+    Option("--faults", "faults.file", "communication-fault schedule (TOML)", metavar="FILE"),
+    Option("--fault-seed", "faults.seed", "seed of the fault schedule's draws", int, "N"),
     Option("--telemetry", "telemetry.endpoint", "ZeroMQ PUB bind address", metavar="ENDPOINT"),
     Option("--control", "control.endpoint", "ZeroMQ REP bind address", metavar="ENDPOINT"),
     Option("--socketcand-port", "socketcand.port", "socketcand TCP port", int, "PORT"),

@@ -6,10 +6,11 @@ JSON in, the station's plain request values (:mod:`bench_server.station.requests
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from bench_server.config.faults import FaultConfig, fault_error
 from bench_server.core.errors import BenchValueError
 from bench_server.station import requests as station_requests
 
@@ -64,6 +65,20 @@ class InjectFault(_Req):
     value: float | None = None
 
 
+class CommFault(_Req):
+    """Start a communication fault (a ``[[fault]]`` table of a fault schedule, as JSON)."""
+
+    cmd: Literal["comm_fault"]
+    fault: dict[str, Any]
+
+
+class CommClear(_Req):
+    """End a communication fault by name (``*``: every one)."""
+
+    cmd: Literal["comm_clear"]
+    name: str = "*"
+
+
 class Stop(_Req):
     """Stop the server cleanly."""
 
@@ -71,7 +86,8 @@ class Stop(_Req):
 
 
 _Model = Annotated[
-    Status | Pause | Resume | Reset | SetParam | InjectFault | Stop, Field(discriminator="cmd")
+    Status | Pause | Resume | Reset | SetParam | InjectFault | CommFault | CommClear | Stop,
+    Field(discriminator="cmd"),
 ]
 _ADAPTER: TypeAdapter[_Model] = TypeAdapter(_Model)
 
@@ -91,6 +107,12 @@ def parse_request(raw: bytes) -> Request:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "request"
         raise BenchValueError(f"{where}: {first['msg']}") from err
+    if isinstance(model, CommFault):
+        try:
+            spec = FaultConfig.model_validate(model.fault)
+        except ValidationError as err:
+            raise BenchValueError(fault_error("request", err, "fault").line()) from err
+        return station_requests.CommFault(fault=spec)
     kind = getattr(station_requests, type(model).__name__)
     req: Request = kind(**model.model_dump())
     return req

@@ -22,6 +22,7 @@ from bench_server.config.effects import (
     ShaftsConfig,
     SupplyConfig,
 )
+from bench_server.config.faults import FaultsConfig
 from bench_server.config.park_lock import ParkLockConfig
 from bench_server.config.sensors import SensorsConfig
 from bench_server.config.server import (
@@ -222,6 +223,7 @@ class BenchConfig(_Model):
     opcua: OpcUaConfig = Field(OpcUaConfig(), description="OPC UA server of the PLC")
     uut: UutConfig = Field(UutConfig(), description="unit under test: defects")
     record: RecordConfig = Field(RecordConfig(), description="recording of a run")
+    faults: FaultsConfig = Field(FaultsConfig(), description="communication faults")
     sensors: SensorsConfig = Field(SensorsConfig(), description="speed sensors and encoders")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")

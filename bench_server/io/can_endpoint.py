@@ -28,6 +28,7 @@ import can
 import isotp
 
 from bench_server.core.errors import ConfigError, EndpointError
+from bench_server.faults.can import CanImpairer, Protection, UdsImpairer
 from bench_server.io.endpoint import Endpoint
 
 if TYPE_CHECKING:
@@ -87,6 +88,8 @@ class CanEndpoint:
         self._notifier: can.Notifier | None = None
         self._reader: tuple[Any, int] | None = None  # (event loop, fd) of the socket reader
         self._closed = False
+        #: the fault layer's ``can`` faults on what this node sends (None: the layer is off)
+        self.impairer: CanImpairer | None = None
 
     def start(self, loop: Any = None) -> None:
         """Start receiving (on the given event loop, if any)."""
@@ -126,7 +129,23 @@ class CanEndpoint:
         return out
 
     def send(self, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> bool:
-        """Send one frame without waiting; return False (and count) on failure."""
+        """Send one frame without waiting (through the active ``can`` faults, if any).
+
+        Return False (and count) on failure.
+        """
+        imp = self.impairer
+        if imp is not None and (imp.active or imp.held["to_client"]):
+            ok = True
+            now = time.monotonic_ns()
+            for fid, payload, ext in imp.frame(
+                "to_client", arbitration_id, data, now, is_extended_id
+            ):
+                ok &= self.send_now(fid, payload, bool(ext))
+            return ok
+        return self.send_now(arbitration_id, data, is_extended_id)
+
+    def send_now(self, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> bool:
+        """Send one frame without waiting and without faults; return False on failure."""
         msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=is_extended_id)
         try:
             self.bus.send(msg, timeout=0.0)
@@ -262,6 +281,10 @@ class CanKind(Endpoint):
         self.isotp: IsoTpChannel | None = None
         self._due = ctx.due
         self._held: list[can.Message] = []
+        self._faults = ctx.opened.get("faults")
+        self.impairer: CanImpairer | None = None
+        self.uds_impairer: UdsImpairer | None = None
+        self._babbler: Any = None
 
     async def open(self) -> None:
         """Open the bus and start receiving on the running loop."""
@@ -278,6 +301,31 @@ class CanKind(Endpoint):
             ) from err
         self.attach(self.bus)
         self.bus.start(asyncio.get_running_loop())
+        if self._faults is not None:
+            self._impair(self._faults)
+
+    def _impair(self, faults: Any) -> None:
+        """Put the fault layer's ``can`` and ``uds`` faults on this node."""
+        mx = self._station.matrix
+        prot = {
+            fid: Protection(e2e, bits)
+            for fid, (e2e, bits) in (mx.protection() if mx is not None else {}).items()
+        }
+        half = round(self._station.params.cycle_s * 1e9) // 2
+        self.impairer = CanImpairer(faults.layer, prot, half)
+        self.uds_impairer = UdsImpairer(faults.layer, half)
+        assert self.bus is not None
+        self.bus.impairer = self.impairer
+        faults.hooks.append(self)
+
+    async def fault_started(self, imp: Any) -> None:
+        """Open the babbling node at the first ``babble`` fault (its own bus node)."""
+        if imp.spec.endpoint == "can" and imp.kind == "babble" and self._babbler is None:
+            c = self._cfg.can
+            self._babbler = can.Bus(interface=c.interface, channel=c.channel)
+
+    async def fault_ended(self, imp: Any) -> None:
+        """Nothing to undo: a fault's end only changes what the next frames get."""
 
     def attach(self, bus: CanEndpoint) -> None:
         """Use ``bus`` (opened, receiving) and put ISO-TP on it (what :meth:`open` does)."""
@@ -292,26 +340,70 @@ class CanKind(Endpoint):
         bus, iso = self.bus, self.isotp
         assert bus is not None
         assert iso is not None
+        imp = self.impairer
+        if imp is not None:
+            now = time.monotonic_ns()
+            for fid, data, ext in imp.release("to_client", now):
+                bus.send_now(fid, data, bool(ext))
         for fid, payload in station.tx_due():
             bus.send(fid, payload)
         if bus.failure is not None:
             raise EndpointError(bus.failure)
-        frames, self._held = split_due(self._held + bus.drain(), self._due())
+        arrived = bus.drain()
+        if imp is not None and (imp.active or imp.held["to_bench"]):
+            arrived = self._impaired_rx(imp, arrived)
+        frames, self._held = split_due(self._held + arrived, self._due())
         for msg in frames:
             if not msg.is_extended_id and msg.arbitration_id == iso.rxid:
                 iso.feed(msg)
             else:
                 station.receive(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
-        for payload in iso.process():
+        ui = self.uds_impairer
+        if ui is None:
+            for payload in iso.process():
+                for resp in station.uds_request(payload):
+                    iso.send(resp)
+            return
+        now = time.monotonic_ns()
+        requests = [p for q in iso.process() for p in ui.payload("to_bench", q, now)]
+        for payload in ui.release("to_bench", now) + requests:
             for resp in station.uds_request(payload):
-                iso.send(resp)
+                self._uds_send(resp, now)
+        for resp in ui.release("to_client", now):
+            iso.send(resp)
+        if self._babbler is not None and imp is not None:
+            for fid, data in imp.babble(station.params.cycle_s):
+                try:
+                    self._babbler.send(
+                        can.Message(arbitration_id=fid, data=data, is_extended_id=False),
+                        timeout=0.0,
+                    )
+                except (can.CanError, OSError):
+                    imp.counters["babble_errors"] = imp.counters.get("babble_errors", 0) + 1
+
+    def _impaired_rx(self, imp: CanImpairer, arrived: list[can.Message]) -> list[can.Message]:
+        """Return the received frames after the ``to_bench`` faults (held ones first)."""
+        now = time.monotonic_ns()
+        out = [_with_data(m, d) for _, d, m in imp.release("to_bench", now)]
+        for m in arrived:
+            for _, d, msg in imp.frame("to_bench", m.arbitration_id, bytes(m.data), now, m):
+                out.append(_with_data(msg, d))
+        return out
+
+    def _uds_send(self, resp: bytes, now: int) -> None:
+        """Send one UDS response through the ``uds`` faults."""
+        assert self.isotp is not None
+        ui = self.uds_impairer
+        for r in ui.payload("to_client", resp, now) if ui is not None else [resp]:
+            self.isotp.send(r)
 
     def emit(self, station: Station, k: int) -> None:
         """Send the station's own UDS responses; let ISO-TP send what is queued."""
         iso = self.isotp
         assert iso is not None
+        now = time.monotonic_ns()
         while station.uds_out:
-            iso.send(station.uds_out.popleft())
+            self._uds_send(station.uds_out.popleft(), now)
         iso.process()
 
     def status(self) -> dict[str, Any]:
@@ -322,6 +414,12 @@ class CanKind(Endpoint):
             **vars(self.bus.counters),
             "unknown_frames": self._station.unknown_frames,
             "matrix": vars(mx.counters) if mx is not None else None,
+            "faults": None
+            if self.impairer is None
+            else {
+                **self.impairer.counters,
+                "uds": self.uds_impairer.counters if self.uds_impairer is not None else None,
+            },
             "socketcand": None,
         }
 
@@ -331,9 +429,22 @@ class CanKind(Endpoint):
         return f"{c.interface}:{c.channel}, UDS 0x{u.request_id:03X} -> 0x{u.response_id:03X}"
 
     async def close(self) -> None:
-        """Shut the bus down."""
+        """Shut the bus (and the babbling node) down."""
+        if self._babbler is not None:
+            self._babbler.shutdown()
+            self._babbler = None
         if self.bus is not None:
             self.bus.close()
+
+
+def _with_data(msg: can.Message, data: bytes) -> can.Message:
+    """``msg`` with its payload replaced (a fault changed it), or ``msg`` itself."""
+    if bytes(msg.data) == data:
+        return msg
+    return can.Message(
+        timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, data=data, dlc=len(data),
+        is_extended_id=msg.is_extended_id, channel=msg.channel,
+    )  # fmt: skip
 
 
 def make(ctx: EndpointContext) -> CanKind:

@@ -30,6 +30,7 @@ from bench_server.io.can_e2e import (
     MatrixError,
     Profile,
     crc8_sae_j1850,
+    field_bits,
     resolve,
 )
 
@@ -172,6 +173,19 @@ class CanMatrix:
             got = resolve(msg.name, field, settings, default, self.max_delta_counter)
             self._e2e[msg.frame_id] = got
         return got
+
+    def protection(self) -> dict[int, tuple[E2E | None, tuple[int, ...]]]:
+        """Every DBC message's checksum protection and alive-counter bits, by frame id."""
+        out: dict[int, tuple[E2E | None, tuple[int, ...]]] = {}
+        for msg in self.db.messages:
+            try:
+                e2e: E2E | None = self.e2e(msg)
+            except MatrixError:
+                e2e = None
+            sig = next((s for s in msg.signals if s.name == self.counter_signal), None)
+            bits = field_bits(sig.start, sig.length, sig.byte_order) if sig is not None else ()
+            out[msg.frame_id] = (e2e, bits)
+        return out
 
     def _has_counter(self, msg: Any) -> bool:
         return any(s.name == self.counter_signal for s in msg.signals)

@@ -7,6 +7,8 @@ Requests (one JSON object, ``cmd`` selects the command)::
     {"cmd": "reset", "gear": "3", "output_speed_rad_s": 100.0}   (both optional)
     {"cmd": "set_param", "name": "input_torque_nm", "value": 80.0}
     {"cmd": "inject_fault", "fault": "<name>", "element": "K81", "value": 0.7}
+    {"cmd": "comm_fault", "fault": {"endpoint": "modbus", "kind": "delay", "delay_ms": 5}}
+    {"cmd": "comm_clear", "name": "modbus.delay"}          ("*": every fault)
     {"cmd": "stop"}
 
 Replies: ``{"ok": true, "result": {...}}`` or ``{"ok": false, "error": "..."}``.  Garbage
@@ -25,8 +27,11 @@ import zmq
 import zmq.asyncio
 
 from bench_server.config.requests import parse_request
+from bench_server.core.errors import BenchValueError
 from bench_server.io.endpoint import Endpoint, cancel, cannot_listen
 from bench_server.station.requests import (
+    CommClear,
+    CommFault,
     InjectFault,
     Pause,
     Request,
@@ -173,11 +178,27 @@ class ControlKind(Endpoint):
             if fut.done():  # the requester gave up
                 continue
             try:
-                station.apply(req)
+                if isinstance(req, CommFault | CommClear):
+                    self._comm(req, station)
+                else:
+                    station.apply(req)
             except ValueError as err:
                 fut.set_exception(err)
             else:
                 fut.set_result(self._ctx.full_status())
+
+    def _comm(self, req: CommFault | CommClear, station: Station) -> None:
+        """Hand a communication-fault request to the fault layer.
+
+        :raises BenchValueError: the layer is off, the fault's endpoint is off, no such fault.
+        """
+        faults: Any = self._ctx.opened.get("faults")
+        if faults is None:
+            raise BenchValueError("the fault layer is off in this run ([faults] enabled = false)")
+        if isinstance(req, CommFault):
+            faults.add(req.fault, station)
+        else:
+            faults.clear(req.name, station)
 
     def describe(self) -> str:
         """Return the bound address."""

@@ -115,6 +115,7 @@ class EndpointContext:
 
 #: endpoint kinds in the order they are opened and drained: name -> module with ``make(ctx)``
 KINDS: dict[str, str] = {
+    "faults": "bench_server.io.faults_endpoint",
     "can": "bench_server.io.can_endpoint",
     "socketcand": "bench_server.io.socketcand",
     "control": "bench_server.io.control",
@@ -157,6 +158,7 @@ async def cancel(task: asyncio.Task[Any] | None) -> None:
 def enabled(cfg: BenchConfig) -> list[str]:
     """Return the kinds the configuration switches on, in registry order."""
     on = {
+        "faults": cfg.faults.enabled,
         "can": cfg.can.enabled,
         "socketcand": cfg.can.enabled and cfg.socketcand.enabled,
         "control": cfg.control.enabled,

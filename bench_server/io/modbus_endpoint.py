@@ -32,6 +32,7 @@ from bench_server import __version__
 from bench_server.core.errors import ListenError
 from bench_server.core.image import ProcessImage, Table
 from bench_server.io.endpoint import FieldbusKind, bind_cause, cannot_listen
+from bench_server.io.impair_tcp import ImpairedListener, layer_of, put_in_front
 from bench_server.io.modbus_checks import ILLEGAL_VALUE, check
 
 if TYPE_CHECKING:
@@ -235,21 +236,37 @@ class ModbusKind(FieldbusKind):
         image = ctx.station.image
         assert image is not None
         self._image = image
+        self._faults = layer_of(ctx)
+        self.proxy: ImpairedListener | None = None
 
     async def open(self) -> None:
-        """Listen."""
+        """Listen (behind the fault layer's proxy when it is on)."""
         mc = self._cfg
-        self.server = ModbusEndpoint(self._image, mc.host, mc.port, mc.unit_id, mc.one_based)
+        host, port = ("127.0.0.1", 0) if self._faults is not None else (mc.host, mc.port)
+        self.server = ModbusEndpoint(self._image, host, port, mc.unit_id, mc.one_based)
         try:
             await self.server.start()
+            if self._faults is not None:
+                self.proxy = await put_in_front(
+                    self._faults, "modbus", mc.host, mc.port, self.server.port
+                )
         except OSError as err:  # pymodbus does not say why: ask the socket
             why = bind_cause(mc.host, mc.port) or err
             raise cannot_listen("modbus.port", "Modbus/TCP", f"{mc.host}:{mc.port}", why) from err
 
+    async def close(self) -> None:
+        """Stop serving."""
+        if self.proxy is not None:
+            await self.proxy.close()
+        await super().close()
+
     def describe(self) -> str:
         """Address, unit, numbering, tags."""
         mc = self._cfg
-        port = self.server.port if self.server is not None else mc.port
+        port = (
+            self.proxy.port if self.proxy is not None
+            else self.server.port if self.server is not None else mc.port
+        )  # fmt: skip
         return (
             f"tcp://{mc.host}:{port} unit {mc.unit_id}, "
             f"{'1' if mc.one_based else '0'}-based, {len(self._image.tags)} tags"

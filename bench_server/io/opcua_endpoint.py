@@ -29,6 +29,7 @@ from bench_server.core.errors import BenchValueError, ConfigError, ListenError
 from bench_server.core.image import DType, ProcessImage, Tag
 from bench_server.core.signals import unit_of
 from bench_server.io.endpoint import FieldbusKind, cancel, cannot_listen
+from bench_server.io.impair_tcp import ImpairedListener, layer_of, put_in_front
 
 if TYPE_CHECKING:
     from asyncua.common.node import Node
@@ -177,6 +178,8 @@ class OpcUaEndpoint:
         self._nodes: list[tuple[Tag, Node, ua.VariantType]] = []
         self._last: dict[str, float] = {}
         self._task: asyncio.Task[None] | None = None
+        #: where to bind instead of the URL's address (behind the fault layer's proxy)
+        self.bind: tuple[str, int] | None = None
 
     def check(self, tag: Tag, dv: ua.DataValue | None) -> ua.StatusCode | None:
         """Why a client's write of ``dv`` to ``tag`` is refused, or None if it is accepted."""
@@ -202,6 +205,8 @@ class OpcUaEndpoint:
         server = Server()
         await server.init()
         server.set_endpoint(self.url)
+        if self.bind is not None:  # advertise the URL, listen behind the proxy
+            server.socket_address = self.bind
         server.set_server_name("bench-server PLC")
         server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
         server.allow_remote_admin(False)
@@ -290,22 +295,38 @@ class OpcUaKind(FieldbusKind):
             self.server = OpcUaEndpoint(image, self._cfg.endpoint, self._cfg.namespace_uri)
         except ValueError as err:
             raise ConfigError("configuration", "opcua.endpoint", str(err)) from err
+        self._faults = layer_of(ctx)
+        self.proxy: ImpairedListener | None = None
 
     async def open(self) -> None:
-        """Start the server."""
+        """Start the server (behind the fault layer's proxy when it is on)."""
         try:
+            if self._faults is not None:
+                u = urlparse(self._cfg.endpoint)
+                host = u.hostname or "127.0.0.1"
+                self.proxy = await put_in_front(self._faults, "opcua", host, u.port or 4840, 0)
+                netloc = f"[{host}]" if ":" in host else host
+                self.server.url = u._replace(netloc=f"{netloc}:{self.proxy.port}").geturl()
+                self.server.bind = ("127.0.0.1", 0)
             await self.server.start()
+            if self.proxy is not None:
+                self.proxy.upstream = ("127.0.0.1", self.server.port)
         except OSError as err:
             url = self._cfg.endpoint
             raise cannot_listen("opcua.endpoint", "OPC UA", url, err.__cause__ or err) from err
+
+    async def close(self) -> None:
+        """Stop serving."""
+        if self.proxy is not None:
+            await self.proxy.close()
+        await super().close()
 
     def describe(self) -> str:
         """URL, namespace."""
         oc, srv = self._cfg, self.server
         host = urlparse(oc.endpoint).hostname
-        return (
-            f"opc.tcp://{host}:{srv.port} ns {oc.namespace_uri!r} (ns={srv.ns}), node ids s=<tag>"
-        )
+        port = self.proxy.port if self.proxy is not None else srv.port
+        return f"opc.tcp://{host}:{port} ns {oc.namespace_uri!r} (ns={srv.ns}), node ids s=<tag>"
 
 
 def make(ctx: EndpointContext) -> OpcUaKind:

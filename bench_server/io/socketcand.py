@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from bench_server.io.endpoint import Endpoint, cannot_listen
+from bench_server.io.impair_tcp import ImpairedListener, layer_of, put_in_front
 
 if TYPE_CHECKING:
     from bench_server.io.endpoint import EndpointContext
@@ -201,28 +202,46 @@ class SocketcandKind(Endpoint):
         """Keep the configuration; the bridge opens in :meth:`open`."""
         self._cfg = ctx.cfg
         self.bridge: SocketcandServer | None = None
+        self._faults = layer_of(ctx)
+        self.proxy: ImpairedListener | None = None
 
     async def open(self) -> None:
-        """Open the bridge's bus node and listen."""
+        """Open the bridge's bus node and listen (behind the fault layer's proxy when on)."""
         c, s = self._cfg.can, self._cfg.socketcand
+        faults = self._faults
         try:
-            self.bridge = SocketcandServer(c.interface, c.channel, s.host, s.port)
+            host, port = ("127.0.0.1", 0) if faults is not None else (s.host, s.port)
+            self.bridge = SocketcandServer(c.interface, c.channel, host, port)
             await self.bridge.start()
+            if faults is not None:
+                self.proxy = await put_in_front(
+                    faults, "socketcand", s.host, s.port, self.bridge.port
+                )
         except OSError as err:
             address = f"{s.host}:{s.port}"
             raise cannot_listen("socketcand.port", "socketcand", address, err) from err
 
     def status(self) -> dict[str, Any] | None:
-        """Port, counters, clients."""
-        return self.bridge.status() if self.bridge is not None else None
+        """Port (where clients connect), counters, clients."""
+        if self.bridge is None:
+            return None
+        st = self.bridge.status()
+        if self.proxy is not None:
+            st["port"] = self.proxy.port
+        return st
 
     def describe(self) -> str:
         """Where it listens and which bus it serves."""
-        port = self.bridge.port if self.bridge is not None else self._cfg.socketcand.port
+        port = (
+            self.proxy.port if self.proxy is not None
+            else self.bridge.port if self.bridge is not None else self._cfg.socketcand.port
+        )  # fmt: skip
         return f"tcp://{self._cfg.socketcand.host}:{port} bus {self._cfg.can.channel}"
 
     async def close(self) -> None:
         """Stop listening."""
+        if self.proxy is not None:
+            await self.proxy.close()
         if self.bridge is not None:
             await self.bridge.close()
 

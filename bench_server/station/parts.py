@@ -75,6 +75,9 @@ class Matrix(Protocol):
 
     counters: Any
 
+    def protection(self) -> dict[int, tuple[Any, tuple[int, ...]]]:
+        """Every message's checksum protection and alive-counter bits, by frame id."""
+
     @property
     def rx_ids(self) -> frozenset[int]:
         """Ids of the mapped receive messages."""

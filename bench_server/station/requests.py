@@ -8,6 +8,7 @@ them with :meth:`bench_server.station.Station.apply`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,10 +61,26 @@ class InjectFault:
 
 
 @dataclass(frozen=True, slots=True)
+class CommFault:
+    """Start a communication fault (applied by the fault layer, not the station)."""
+
+    cmd: str = "comm_fault"
+    fault: Any = None  # a bench_server.config.faults.FaultConfig
+
+
+@dataclass(frozen=True, slots=True)
+class CommClear:
+    """End a communication fault by name (``*``: every one)."""
+
+    cmd: str = "comm_clear"
+    name: str = "*"
+
+
+@dataclass(frozen=True, slots=True)
 class Stop:
     """Stop the server cleanly."""
 
     cmd: str = "stop"
 
 
-Request = Status | Pause | Resume | Reset | SetParam | InjectFault | Stop
+Request = Status | Pause | Resume | Reset | SetParam | InjectFault | CommFault | CommClear | Stop
