@@ -94,6 +94,15 @@ def _cmd_bench_modbus(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_faults(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import faults_bench
+
+    if args.requests < 2000 or not (args.can_s > 0.0 and math.isfinite(args.can_s)):
+        raise ConfigError("command line", "--requests/--can-s", "need >= 2000 and > 0")
+    _emit(faults_bench.run(args.requests, args.can_s), args.json)
+    return 0
+
+
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``bench`` and its sub-commands."""
     bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
@@ -138,3 +147,10 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     mb.add_argument("--clients", type=int, default=10, help="polling clients")
     mb.add_argument("--rate-hz", type=float, default=100.0, help="requests per client and s")
     mb.set_defaults(func=_cmd_bench_modbus)
+    fb = bench_sub.add_parser(
+        "faults", help="each communication impairment set on a live server, measured by clients"
+    )
+    common(fb, config=False, out=False)
+    fb.add_argument("--requests", type=int, default=2000, help="Modbus requests of the loss phase")
+    fb.add_argument("--can-s", type=float, default=8.0, help="seconds of each CAN phase")
+    fb.set_defaults(func=_cmd_bench_faults)

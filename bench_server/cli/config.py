@@ -13,6 +13,7 @@ if TYPE_CHECKING:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    from bench_server.config.faults import load_schedule
     from bench_server.config.plant import load_bench_params
     from bench_server.config.station import build_matrix, station_parts
 
@@ -27,6 +28,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
         if err.source != "configuration":
             raise
         raise ConfigError(source_of(err.field, args.file, {}), err.field, err.reason) from err
+    load_schedule(cfg, params.train.gears, args.file)  # the communication-fault schedule
     if args.print:
         print(json.dumps(cfg.model_dump(mode="json"), indent=2))
     else:

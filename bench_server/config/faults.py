@@ -24,12 +24,22 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Literal, Self
+from typing import TYPE_CHECKING, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from bench_server.core.errors import BenchValueError, ConfigError
 from bench_server.plc.program import Fault, Mode
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
 
 ENDPOINTS = ("modbus", "opcua", "socketcand", "can", "uds")
 _TCP = ("delay", "loss", "stall", "close", "reset", "refuse", "bandwidth")
@@ -158,6 +168,13 @@ class FaultConfig(_Model):
     babble_id: int = Field(0x000, ge=0, le=0x7FF, description="babble: its CAN id")
     bitrate: int = Field(500_000, ge=10_000, le=1_000_000, description="babble: bus bit rate")
 
+    @field_validator("when", "until")
+    @classmethod
+    def _trigger(cls, v: str | None) -> str | None:
+        if v is not None:
+            parse_trigger(v)
+        return v
+
     @model_validator(mode="after")
     def _consistent(self) -> Self:
         kinds = KINDS[self.endpoint]
@@ -169,9 +186,6 @@ class FaultConfig(_Model):
             raise BenchValueError("give stop_s or duration_s, not both")
         if self.stop_s is not None and self.stop_s <= self.start_s:
             raise BenchValueError(f"stop_s ({self.stop_s}) must be after start_s")
-        for expr in (self.when, self.until):
-            if expr is not None:
-                parse_trigger(expr)
         if self.jitter == "histogram" and self.histogram is None:
             raise BenchValueError("jitter = 'histogram' needs a [fault.histogram] table")
         if self.kind == "delay" and self.delay_ms == 0.0 and self.jitter == "none":
@@ -241,6 +255,50 @@ def load_fault_file(path: str | Path) -> FaultFile:
         if n in names[:i] and ff.fault[i].name is not None:
             raise ConfigError(str(path), f"fault.{i}.name", f"{n!r} is used twice")
     return ff
+
+
+def endpoints_on(cfg: Any) -> dict[str, bool]:
+    """Which fault endpoints the configuration ``cfg`` switches on."""
+    return {
+        "modbus": cfg.modbus.enabled,
+        "opcua": cfg.opcua.enabled,
+        "socketcand": cfg.can.enabled and cfg.socketcand.enabled,
+        "can": cfg.can.enabled,
+        "uds": cfg.can.enabled,
+    }
+
+
+def load_schedule(
+    cfg: Any, gears: Iterable[str], config_path: str | None
+) -> tuple[list[FaultConfig], int]:
+    """Return the run's scheduled faults and seed from ``cfg.faults`` (none without a file).
+
+    A relative ``faults.file`` is relative to the configuration file (``--faults`` makes the
+    option's path absolute first).
+
+    :raises ConfigError: naming the schedule file, the fault's field and the reason.
+    """
+    fc = cfg.faults
+    faults: list[FaultConfig] = []
+    seed = 0
+    if fc.file is not None:
+        path = Path(fc.file)
+        if not path.is_absolute() and config_path is not None:
+            path = Path(config_path).parent / path
+        ff = load_fault_file(path)
+        check_endpoints(ff, endpoints_on(cfg), str(path))
+        names = {*gears, "?", "none"}
+        for i, f in enumerate(ff.fault):
+            for key in ("when", "until"):
+                expr = getattr(f, key)
+                t = parse_trigger(expr) if expr is not None else None
+                if t is not None and t[0] == "gear" and t[2] not in names:
+                    raise ConfigError(
+                        str(path), f"fault.{i}.{key}",
+                        f"no gear {t[2]!r}; gears: {', '.join(sorted(names))}",
+                    )  # fmt: skip
+        faults, seed = list(ff.fault), ff.seed
+    return faults, fc.seed if fc.seed is not None else seed
 
 
 def check_endpoints(ff: FaultFile, on: dict[str, bool], source: str) -> None:

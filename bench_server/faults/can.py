@@ -78,6 +78,10 @@ class CanImpairer:
     :param layer: the run's fault layer.
     :param protection: frame id -> its checksum and counter fields (from the DBC).
     :param half_period_ns: half a cycle: frames due within it are released in this cycle.
+
+    Times are those of the cycle's deadline grid (:attr:`stamp_ns`, set by the endpoint each
+    cycle): a frame taken in or sent in cycle k and delayed by d goes on in the cycle nearest
+    to k + d, so a CAN delay is a whole number of cycles, not shortened by a late wake-up.
     """
 
     def __init__(
@@ -97,6 +101,8 @@ class CanImpairer:
                          "babbled": 0}  # fmt: skip
         self._babble_acc = 0.0
         self._babble_counter = 0
+        #: the deadline of the cycle in progress (monotonic ns): the time stamp of frames
+        self.stamp_ns = 0
 
     @property
     def active(self) -> tuple[Impairment, ...]:
@@ -108,13 +114,19 @@ class CanImpairer:
         return any(i.kind == "bus_off" for i in self.layer.active("can"))
 
     def frame(
-        self, direction: str, frame_id: int, data: bytes, now_ns: int, tag: Any = None
+        self,
+        direction: str,
+        frame_id: int,
+        data: bytes,
+        now_ns: int | None = None,
+        tag: Any = None,
     ) -> list[tuple[int, bytes, Any]]:
         """Apply the active faults to one frame; return what passes now.
 
         A delayed frame is kept and comes out of :meth:`release`; ``tag`` goes with it (the
-        received message, for its other attributes).
+        received message, for its other attributes).  ``now_ns`` defaults to :attr:`stamp_ns`.
         """
+        now_ns = self.stamp_ns if now_ns is None else now_ns
         release = now_ns
         copies = 1
         c = self.counters
@@ -177,12 +189,12 @@ class CanImpairer:
         c["counter_skipped"] += 1
         return prot.with_counter(data, frame_id, cnt + skip)
 
-    def release(self, direction: str, now_ns: int) -> list[tuple[int, bytes, Any]]:
-        """Return the held frames of ``direction`` due in this cycle, in order."""
+    def release(self, direction: str, until_ns: int) -> list[tuple[int, bytes, Any]]:
+        """Return the held frames of ``direction`` due by ``until_ns``, in order."""
         q = self.held[direction]
         if not q:
             return []
-        until = now_ns + self.half_ns
+        until = until_ns
         out = []
         keep: collections.deque[tuple[int, int, bytes, Any]] = collections.deque()
         for item in q:  # per-id order holds; ids may overtake each other
@@ -251,10 +263,10 @@ class UdsImpairer:
         q.append((release, data))
         return []
 
-    def release(self, direction: str, now_ns: int) -> list[bytes]:
-        """Return the held payloads of ``direction`` due in this cycle, in order."""
+    def release(self, direction: str, until_ns: int) -> list[bytes]:
+        """Return the held payloads of ``direction`` due by ``until_ns``, in order."""
         q = self.held[direction]
         out = []
-        while q and q[0][0] <= now_ns + self.half_ns:
+        while q and q[0][0] <= until_ns:
             out.append(q.popleft()[1])
         return out

@@ -136,9 +136,8 @@ class CanEndpoint:
         imp = self.impairer
         if imp is not None and (imp.active or imp.held["to_client"]):
             ok = True
-            now = time.monotonic_ns()
             for fid, payload, ext in imp.frame(
-                "to_client", arbitration_id, data, now, is_extended_id
+                "to_client", arbitration_id, data, None, is_extended_id
             ):
                 ok &= self.send_now(fid, payload, bool(ext))
             return ok
@@ -281,7 +280,7 @@ class CanKind(Endpoint):
         self.isotp: IsoTpChannel | None = None
         self._due = ctx.due
         self._held: list[can.Message] = []
-        self._faults = ctx.opened.get("faults")
+        self._faults: Any = ctx.opened.get("faults")
         self.impairer: CanImpairer | None = None
         self.uds_impairer: UdsImpairer | None = None
         self._babbler: Any = None
@@ -341,9 +340,12 @@ class CanKind(Endpoint):
         assert bus is not None
         assert iso is not None
         imp = self.impairer
+        until = 0
         if imp is not None:
-            now = time.monotonic_ns()
-            for fid, data, ext in imp.release("to_client", now):
+            assert self._faults is not None
+            until = self._faults.until_ns
+            imp.stamp_ns = now = until - imp.half_ns
+            for fid, data, ext in imp.release("to_client", until):
                 bus.send_now(fid, data, bool(ext))
         for fid, payload in station.tx_due():
             bus.send(fid, payload)
@@ -351,7 +353,7 @@ class CanKind(Endpoint):
             raise EndpointError(bus.failure)
         arrived = bus.drain()
         if imp is not None and (imp.active or imp.held["to_bench"]):
-            arrived = self._impaired_rx(imp, arrived)
+            arrived = self._impaired_rx(imp, arrived, until)
         frames, self._held = split_due(self._held + arrived, self._due())
         for msg in frames:
             if not msg.is_extended_id and msg.arbitration_id == iso.rxid:
@@ -364,12 +366,11 @@ class CanKind(Endpoint):
                 for resp in station.uds_request(payload):
                     iso.send(resp)
             return
-        now = time.monotonic_ns()
         requests = [p for q in iso.process() for p in ui.payload("to_bench", q, now)]
-        for payload in ui.release("to_bench", now) + requests:
+        for payload in ui.release("to_bench", until) + requests:
             for resp in station.uds_request(payload):
                 self._uds_send(resp, now)
-        for resp in ui.release("to_client", now):
+        for resp in ui.release("to_client", until):
             iso.send(resp)
         if self._babbler is not None and imp is not None:
             for fid, data in imp.babble(station.params.cycle_s):
@@ -381,12 +382,13 @@ class CanKind(Endpoint):
                 except (can.CanError, OSError):
                     imp.counters["babble_errors"] = imp.counters.get("babble_errors", 0) + 1
 
-    def _impaired_rx(self, imp: CanImpairer, arrived: list[can.Message]) -> list[can.Message]:
+    def _impaired_rx(
+        self, imp: CanImpairer, arrived: list[can.Message], until: int
+    ) -> list[can.Message]:
         """Return the received frames after the ``to_bench`` faults (held ones first)."""
-        now = time.monotonic_ns()
-        out = [_with_data(m, d) for _, d, m in imp.release("to_bench", now)]
+        out = [_with_data(m, d) for _, d, m in imp.release("to_bench", until)]
         for m in arrived:
-            for _, d, msg in imp.frame("to_bench", m.arbitration_id, bytes(m.data), now, m):
+            for _, d, msg in imp.frame("to_bench", m.arbitration_id, bytes(m.data), None, m):
                 out.append(_with_data(msg, d))
         return out
 
@@ -401,7 +403,7 @@ class CanKind(Endpoint):
         """Send the station's own UDS responses; let ISO-TP send what is queued."""
         iso = self.isotp
         assert iso is not None
-        now = time.monotonic_ns()
+        now = self.impairer.stamp_ns if self.impairer is not None else 0
         while station.uds_out:
             self._uds_send(station.uds_out.popleft(), now)
         iso.process()

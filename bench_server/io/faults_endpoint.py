@@ -15,8 +15,8 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING, Any
 
-from bench_server.config.faults import check_endpoints, load_fault_file, parse_trigger
-from bench_server.core.errors import BenchValueError, ConfigError
+from bench_server.config.faults import endpoints_on, load_schedule
+from bench_server.core.errors import BenchValueError
 from bench_server.faults.layer import FaultLayer
 from bench_server.io.endpoint import Endpoint
 
@@ -25,17 +25,6 @@ if TYPE_CHECKING:
     from bench_server.faults.layer import Impairment
     from bench_server.io.endpoint import EndpointContext
     from bench_server.station import Station
-
-
-def endpoints_on(cfg: Any) -> dict[str, bool]:
-    """Which endpoints the configuration switches on, by fault endpoint name."""
-    return {
-        "modbus": cfg.modbus.enabled,
-        "opcua": cfg.opcua.enabled,
-        "socketcand": cfg.can.enabled and cfg.socketcand.enabled,
-        "can": cfg.can.enabled,
-        "uds": cfg.can.enabled,
-    }
 
 
 def signal_of(station: Station) -> Any:
@@ -75,32 +64,17 @@ class FaultsKind(Endpoint):
 
         :raises ConfigError: naming the schedule file, the fault's field and the reason.
         """
-        fc = ctx.cfg.faults
         self._ctx = ctx
-        faults: list[FaultConfig] = []
-        seed = 0
-        if fc.file is not None:
-            ff = load_fault_file(fc.file)
-            check_endpoints(ff, endpoints_on(ctx.cfg), fc.file)
-            gears = {*ctx.station.params.train.gears, "?", "none"}
-            for i, f in enumerate(ff.fault):
-                for key in ("when", "until"):
-                    expr = getattr(f, key)
-                    t = parse_trigger(expr) if expr is not None else None
-                    if t is not None and t[0] == "gear" and t[2] not in gears:
-                        raise ConfigError(
-                            fc.file, f"fault.{i}.{key}",
-                            f"no gear {t[2]!r}; gears: {', '.join(sorted(gears))}",
-                        )  # fmt: skip
-            faults, seed = list(ff.fault), ff.seed
-        if fc.seed is not None:
-            seed = fc.seed
+        gears = ctx.station.params.train.gears
+        faults, seed = load_schedule(ctx.cfg, gears, ctx.config_path)
         self.layer = FaultLayer(faults, seed)
         self.proxies: dict[str, Any] = {}  # endpoint -> ImpairedListener
         self.hooks: list[Any] = []  # other transports' fault_started/fault_ended owners
         self._signal = signal_of(ctx.station)
         self._half_ns = round(ctx.station.params.cycle_s * 1e9) // 2
         self._pending: list[Any] = []
+        #: what is due by this is released in the cycle in progress (monotonic ns)
+        self.until_ns = 0
         self._tasks: set[Any] = set()
 
     def add(self, spec: FaultConfig, station: Station) -> Impairment:
@@ -151,10 +125,22 @@ class FaultsKind(Endpoint):
                 self._tasks.add(task)
                 task.add_done_callback(self._tasks.discard)
             self._pending.clear()
-        if self.proxies:
-            until = time.monotonic_ns() + self._half_ns
-            for p in self.proxies.values():
-                p.release(until)
+        self.until_ns = self._until()
+        for p in self.proxies.values():
+            p.release(self.until_ns)
+
+    def _until(self) -> int:
+        """Release what is due by this cycle's deadline plus half a period (monotonic ns).
+
+        The deadline, not the time of waking: a cycle that wakes late releases what the
+        nominal grid makes due, so a delay is not shortened by the wake latency.
+        """
+        now = time.monotonic_ns()
+        due = self._ctx.due()  # the next deadline, wall clock
+        if due is None:
+            return now + self._half_ns
+        deadline = now + round((due - time.time()) * 1e9) - 2 * self._half_ns
+        return min(deadline, now) + self._half_ns
 
     def status(self) -> dict[str, Any]:
         """Seed, faults, and what each proxy did."""

@@ -1,0 +1,220 @@
+"""Communication-fault benchmark: each impairment set on a running server, measured by a client.
+
+One ``bench-server run`` in a subprocess (the default bench, fault layer on); the clients are
+pymodbus (Modbus/TCP) and python-can's ``socketcand`` interface (CAN, UDS over raw ISO-TP
+single frames) in this process.  Every impairment is injected over the control socket
+(``comm_fault``) and cleared again (``comm_clear``), between unimpaired phases of the same
+length, so that each measurement has its own reference from the same run:
+
+* ``modbus.delay``: the answers (``to_client``) delayed by 5 ms +- 2 ms uniform; p50 of the
+  request latency against the unimpaired p50;
+* ``modbus.loss``: 5 % of the requests (``to_bench``) lost; the share of requests that time out
+  (50 ms) over ``--requests`` requests (>= 2000);
+* ``can.drop``: 10 % of the 10 ms ``TCU_Speeds`` frames dropped; the share the tester counts
+  from the gaps of their 4-bit alive counter;
+* ``can.delay``: ``TCU_Speeds`` delayed by 3 ms; the shift of the frames' arrival phase in
+  their 10 ms period (median) against the unimpaired phase;
+* ``uds.delay``: UDS responses delayed by 20 ms; p50 of TesterPresent's response time against
+  the unimpaired p50;
+* ``overruns``: the cycle's overruns during the impaired and the unimpaired phases (from the
+  ``status`` reply before and after each phase), with the phases' total length.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from bench_server.benchmarks.common import control as request
+from bench_server.benchmarks.common import free_port
+
+SPEEDS_ID = 0x181  # TCU_Speeds, 10 ms, alive counter in bits 52..55
+PERIOD_S = 0.010
+
+
+class _Phases:
+    """Overruns counted per phase kind from the server's ``status``."""
+
+    def __init__(self, control: str) -> None:
+        self.control = control
+        self.overruns = {"unimpaired": 0, "impaired": 0}
+        self.seconds = {"unimpaired": 0.0, "impaired": 0.0}
+
+    def status(self) -> dict[str, Any]:
+        rep = request(self.control, {"cmd": "status"})
+        return dict(rep["result"])
+
+    def run(self, kind: str, fault: dict[str, Any] | None, body: Any) -> Any:
+        """Run ``body()`` with ``fault`` active (None: unimpaired); count overruns."""
+        if fault is not None:
+            rep = request(self.control, {"cmd": "comm_fault", "fault": fault})
+            if not rep["ok"]:
+                raise RuntimeError(f"comm_fault refused: {rep['error']}")
+        before = self.status()["overruns"]
+        t0 = time.perf_counter()
+        try:
+            return body()
+        finally:
+            self.seconds[kind] += time.perf_counter() - t0
+            self.overruns[kind] += self.status()["overruns"] - before
+            if fault is not None:
+                request(self.control, {"cmd": "comm_clear", "name": "*"})
+
+
+def _modbus_latencies(client: Any, n: int) -> list[float]:
+    out = []
+    for _ in range(n):
+        t = time.perf_counter()
+        r = client.read_holding_registers(0, count=4)
+        if not r.isError():
+            out.append(time.perf_counter() - t)
+    return out
+
+
+def _modbus_timeouts(client: Any, n: int) -> int:
+    lost = 0
+    for _ in range(n):
+        try:
+            r = client.read_holding_registers(0, count=4)
+            lost += r.isError()
+        except Exception:  # pymodbus raises ModbusIOException on a timeout
+            lost += 1
+    return lost
+
+
+def _speeds(bus: can.BusABC, seconds: float) -> tuple[list[int], list[float]]:
+    """Alive counters and tester arrival times of TCU_Speeds for ``seconds``."""
+    while bus.recv(0.0) is not None:  # what queued before this phase
+        pass
+    alive: list[int] = []
+    stamps: list[float] = []
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        r = bus.recv(0.05)
+        if r is not None and r.arbitration_id == SPEEDS_ID:
+            stamps.append(time.time())
+            alive.append(r.data[6] >> 4)
+    return alive, stamps
+
+
+def _lost_share(alive: list[int]) -> float:
+    """Frames lost / frames sent, from the alive counter's steps."""
+    lost = sum((b - a - 1) % 16 for a, b in itertools.pairwise(alive))
+    return lost / (lost + len(alive)) if alive else math.nan
+
+
+def _phase_ms(stamps: list[float], ref: float) -> float:
+    """Median arrival phase in the 10 ms period, in ms, centred on ``ref`` (+-5 ms)."""
+    ph = ((np.asarray(stamps) - ref) % PERIOD_S) * 1e3
+    ph = np.where(ph >= 5.0, ph - 10.0, ph)
+    return float(np.median(ph))
+
+
+def _uds(bus: can.BusABC, n: int) -> list[float]:
+    out = []
+    for _ in range(n):
+        msg = can.Message(arbitration_id=0x7E1, data=b"\x02\x3e\x00".ljust(8, b"\x00"),
+                          is_extended_id=False)  # fmt: skip
+        t0 = time.perf_counter()
+        bus.send(msg)
+        end = t0 + 0.5
+        while (left := end - time.perf_counter()) > 0:
+            r = bus.recv(left)
+            if r is not None and r.arbitration_id == 0x7E9:
+                out.append(time.perf_counter() - t0)
+                break
+        time.sleep(0.005)
+    return out
+
+
+def _p50_ms(v: list[float]) -> float:
+    return float(np.median(v) * 1e3) if v else math.nan
+
+
+def run(requests: int = 2000, can_s: float = 8.0, uds_requests: int = 100) -> dict[str, Any]:
+    """Run the server and every phase; return the JSON-able result."""
+    from pymodbus.client import ModbusTcpClient
+
+    mb, sc, ctl = free_port(), free_port(), free_port()
+    control = f"tcp://127.0.0.1:{ctl}"
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        log = str(Path(tmp) / "t.bstl")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "bench_server", "run", "--timing-log", log,
+             "--socketcand-port", str(sc), "--control", control, "--modbus-port", str(mb),
+             "--telemetry", "tcp://127.0.0.1:*", "--no-opcua"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert proc.stderr is not None
+        for _ in range(200):
+            if "ready" in proc.stderr.readline():
+                break
+        ph = _Phases(control)
+        client = ModbusTcpClient("127.0.0.1", port=mb, timeout=0.05, retries=0)
+        try:
+            client.connect()  # type: ignore[no-untyped-call]
+            n_lat = max(200, requests // 4)
+            base = ph.run("unimpaired", None, lambda: _modbus_latencies(client, n_lat))
+            delay = {"endpoint": "modbus", "kind": "delay", "direction": "to_client",
+                     "delay_ms": 5.0, "jitter": "uniform", "jitter_ms": 2.0}  # fmt: skip
+            slow = ph.run("impaired", delay, lambda: _modbus_latencies(client, n_lat))
+            out["modbus.delay"] = {
+                "set_ms": 5.0, "jitter_ms": 2.0, "jitter": "uniform",
+                "unimpaired_p50_ms": _p50_ms(base), "impaired_p50_ms": _p50_ms(slow),
+                "measured_shift_p50_ms": _p50_ms(slow) - _p50_ms(base), "n": len(slow),
+            }  # fmt: skip
+            loss = {"endpoint": "modbus", "kind": "loss", "direction": "to_bench",
+                    "probability": 0.05}  # fmt: skip
+            lost = ph.run("impaired", loss, lambda: _modbus_timeouts(client, requests))
+            out["modbus.loss"] = {"set": 0.05, "measured": lost / requests, "n": requests}
+        finally:
+            client.close()  # type: ignore[no-untyped-call]
+        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=sc, channel="vcan0",
+                      tcp_tune=True)  # fmt: skip
+        try:
+            alive0, stamps0 = ph.run("unimpaired", None, lambda: _speeds(bus, can_s))
+            drop = {"endpoint": "can", "kind": "drop", "frame_ids": [SPEEDS_ID],
+                    "probability": 0.1}  # fmt: skip
+            alive1, _ = ph.run("impaired", drop, lambda: _speeds(bus, can_s))
+            out["can.drop"] = {
+                "set": 0.1, "measured": _lost_share(alive1),
+                "unimpaired": _lost_share(alive0), "frames": len(alive1),
+            }  # fmt: skip
+            cdelay = {"endpoint": "can", "kind": "delay", "frame_ids": [SPEEDS_ID],
+                      "delay_ms": 3.0}  # fmt: skip
+            _, stamps1 = ph.run("impaired", cdelay, lambda: _speeds(bus, can_s / 2))
+            _, stamps2 = ph.run("unimpaired", None, lambda: _speeds(bus, can_s / 2))
+            ref = stamps0[0]
+            p0 = _phase_ms(stamps0 + stamps2, ref)
+            out["can.delay"] = {
+                "set_ms": 3.0, "unimpaired_phase_ms": p0,
+                "impaired_phase_ms": _phase_ms(stamps1, ref),
+                "measured_shift_ms": _phase_ms(stamps1, ref) - p0, "frames": len(stamps1),
+            }  # fmt: skip
+            u0 = ph.run("unimpaired", None, lambda: _uds(bus, uds_requests))
+            udelay = {"endpoint": "uds", "kind": "delay", "delay_ms": 20.0}
+            u1 = ph.run("impaired", udelay, lambda: _uds(bus, uds_requests))
+            out["uds.delay"] = {
+                "set_ms": 20.0, "unimpaired_p50_ms": _p50_ms(u0), "impaired_p50_ms": _p50_ms(u1),
+                "measured_shift_p50_ms": _p50_ms(u1) - _p50_ms(u0), "n": len(u1),
+            }  # fmt: skip
+        finally:
+            bus.shutdown()
+        out["overruns"] = {
+            "unimpaired": ph.overruns["unimpaired"], "impaired": ph.overruns["impaired"],
+            "unimpaired_s": round(ph.seconds["unimpaired"], 1),
+            "impaired_s": round(ph.seconds["impaired"], 1),
+        }  # fmt: skip
+        request(control, {"cmd": "stop"})
+        proc.wait(30)
+    return out
