@@ -56,7 +56,7 @@ def counter(data: bytes) -> int:
 
 def test_drop_with_probability_one_drops_every_frame_of_its_id_only(matrix) -> None:  # type: ignore[no-untyped-def]
     imp = impairer(matrix, {"kind": "drop", "frame_ids": [SPEEDS]})
-    sent = frames(matrix, 5) + [(STATUS, bytes(8))]
+    sent = [*frames(matrix, 5), (STATUS, bytes(8))]
     assert run(imp, sent) == [(5, STATUS, bytes(8))]
     assert imp.counters["dropped"] == 5
 

@@ -80,6 +80,7 @@ def test_the_same_seed_draws_the_same_and_another_seed_does_not() -> None:
 
 def test_each_fault_has_its_own_generator() -> None:
     """Adding a fault in front does not change the draws of the one after it (own stream)."""
+
     def draws(faults: list[FaultConfig]) -> list[int]:
         layer = FaultLayer(faults, 3)
         return [layer.faults[-1].g.integers(1 << 30) for _ in range(5)]
