@@ -90,12 +90,12 @@ class FaultsKind(Endpoint):
         return imp
 
     def clear(self, name: str, station: Station) -> list[str]:
-        """End a fault (``*``: all) now.
+        """End a fault (``*``: all, if any) now.
 
         :raises BenchValueError: no fault of that name is pending or active.
         """
         hit = self.layer.clear(name)
-        if not hit:
+        if not hit and name != "*":
             names = [f.name for f in self.layer.faults if f.state != "ended"]
             raise BenchValueError(
                 f"no pending or active fault {name!r}; there are: {', '.join(names) or 'none'}"
