@@ -294,13 +294,21 @@ class ImpairedListener:
         self._server: asyncio.Server | None = None
         self._refused_since: float | None = None
 
-    async def start(self) -> None:
-        """Listen (raises ``OSError`` if the address cannot be bound)."""
+    async def start(self, serve: bool = True) -> None:
+        """Bind and listen (``serve=False``: bind only, :meth:`serve` accepts later).
+
+        :raises OSError: the address cannot be bound.
+        """
         loop = asyncio.get_running_loop()
         self._server = await loop.create_server(
-            lambda: _Conn(self), self.host, self.port, reuse_address=True
+            lambda: _Conn(self), self.host, self.port, reuse_address=True, start_serving=serve
         )
         self.port = self._server.sockets[0].getsockname()[1]
+
+    async def serve(self) -> None:
+        """Accept connections (after ``start(serve=False)``, once the upstream is up)."""
+        if self._server is not None:
+            await self._server.start_serving()
 
     def stalled(self) -> bool:
         """Whether a stall holds every message back now."""
@@ -361,13 +369,14 @@ def layer_of(ctx: Any) -> Any:
 
 
 async def put_in_front(
-    faults: Any, endpoint: str, host: str, port: int, upstream_port: int
+    faults: Any, endpoint: str, host: str, port: int, upstream_port: int, serve: bool = True
 ) -> ImpairedListener:
     """Listen at ``host:port`` for the endpoint served on loopback at ``upstream_port``.
 
+    :param serve: accept at once (False: bind only; call ``serve()`` once the upstream is up).
     :raises OSError: ``host:port`` cannot be bound.
     """
     proxy = ImpairedListener(faults.layer, endpoint, host, port, ("127.0.0.1", upstream_port))
-    await proxy.start()
+    await proxy.start(serve)
     faults.proxies[endpoint] = proxy
     return proxy

@@ -304,13 +304,16 @@ class OpcUaKind(FieldbusKind):
             if self._faults is not None:
                 u = urlparse(self._cfg.endpoint)
                 host = u.hostname or "127.0.0.1"
-                self.proxy = await put_in_front(self._faults, "opcua", host, u.port or 4840, 0)
+                self.proxy = await put_in_front(
+                    self._faults, "opcua", host, u.port or 4840, 0, serve=False
+                )
                 netloc = f"[{host}]" if ":" in host else host
                 self.server.url = u._replace(netloc=f"{netloc}:{self.proxy.port}").geturl()
                 self.server.bind = ("127.0.0.1", 0)
             await self.server.start()
-            if self.proxy is not None:
+            if self.proxy is not None:  # the server is up: clients may come in
                 self.proxy.upstream = ("127.0.0.1", self.server.port)
+                await self.proxy.serve()
         except OSError as err:
             url = self._cfg.endpoint
             raise cannot_listen("opcua.endpoint", "OPC UA", url, err.__cause__ or err) from err
