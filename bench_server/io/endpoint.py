@@ -78,7 +78,7 @@ class FieldbusKind(Endpoint):
     def drain(self, station: Station) -> None:
         """Return the accepted writes since the last cycle, in order, to the PLC's commands."""
         for tag, v in self.server.drain():
-            station.write(tag, v)
+            station.write(tag, v, self.name)
 
     def status(self) -> dict[str, Any] | None:
         """Return the server's counters."""
@@ -101,6 +101,7 @@ class EndpointContext:
         progress takes in had arrived: the next cycle's deadline (None without a clock).  A
         cycle that runs late to catch up takes in only what had arrived in its own period.
     :attr opened: the endpoints opened so far, by name (a later kind may use an earlier one).
+    :attr timing_log: the run's timing log (None: none), where the event log goes beside it.
     """
 
     cfg: BenchConfig
@@ -111,6 +112,7 @@ class EndpointContext:
     timing: Callable[[], Any] = lambda: None
     due: Callable[[], float | None] = lambda: None
     opened: dict[str, Endpoint] = field(default_factory=dict)
+    timing_log: str | None = None
 
 
 #: endpoint kinds in the order they are opened and drained: name -> module with ``make(ctx)``
@@ -123,6 +125,7 @@ KINDS: dict[str, str] = {
     "opcua": "bench_server.io.opcua_endpoint",
     "telemetry": "bench_server.io.telemetry",
     "record": "bench_server.io.recorder",
+    "events": "bench_server.io.events",
 }
 
 
@@ -155,8 +158,8 @@ async def cancel(task: asyncio.Task[Any] | None) -> None:
             await task
 
 
-def enabled(cfg: BenchConfig) -> list[str]:
-    """Return the kinds the configuration switches on, in registry order."""
+def enabled(cfg: BenchConfig, timing_log: str | None = None) -> list[str]:
+    """Return the kinds the configuration (and the run's ``timing_log``) switch on, in order."""
     on = {
         "faults": cfg.faults.enabled,
         "can": cfg.can.enabled,
@@ -166,6 +169,7 @@ def enabled(cfg: BenchConfig) -> list[str]:
         "opcua": cfg.opcua.enabled,
         "telemetry": cfg.telemetry.enabled,
         "record": cfg.record.dir is not None,
+        "events": (timing_log or cfg.runtime.timing_log or cfg.record.dir) is not None,
     }
     return [k for k in KINDS if on[k]]
 

@@ -45,7 +45,7 @@ from bench_server.plant.defects import apply as apply_defects
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.plant.sensors import Sensing
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, Fault, Mode, Plc, PlcInputs
-from bench_server.station import speeds
+from bench_server.station import audit, speeds
 from bench_server.station.parts import PLC_ALIASES, plant_value_names
 from bench_server.station.requests import InjectFault, Pause, Request, Reset, Resume, SetParam
 
@@ -108,6 +108,7 @@ class Station:
         self.set_defects(list(parts.defects))
         if self.image is not None:
             self._bind_image(self.image)
+        self.audit = audit.Trail(self)  # every command taken, every event raised (audit.py)
 
     def _bind_image(self, image: ProcessImage) -> None:
         """Resolve the image's tags once into accessors of the PLC and the plant."""
@@ -196,13 +197,14 @@ class Station:
             f"plc.<{'|'.join(INPUT_NAMES)}>"
         )
 
-    def write(self, name: str, value: float) -> None:
-        """Apply one PLC command (fieldbus and control: checked before)."""
+    def write(self, name: str, value: float, source: str = "control") -> None:
+        """Apply one PLC command (fieldbus ``source`` or control: checked before)."""
         kind = PlcInputs.__dataclass_fields__[name].type
         v: float | int | bool = (
             value != 0.0 if kind == "bool" else int(value) if kind == "int" else float(value)
         )
         setattr(self.plc_in, name, v)
+        self.audit.write(self.t_s, source, name, v)
 
     def receive(self, can_id: int, data: bytes, extended: bool = False) -> None:
         """Take one CAN frame that is not ISO-TP: a matrix command, or an unknown frame."""
@@ -214,7 +216,7 @@ class Station:
 
     def uds_request(self, payload: bytes) -> list[bytes]:
         """Answer one UDS request now; return the responses to send."""
-        return self.uds.request(payload, self.t_s)
+        return self.audit.uds(self.t_s, payload, self.uds.request(payload, self.t_s))
 
     def set_defects(self, defects: list[Defect]) -> None:
         """Make the unit under test the good one with ``defects`` (replacing earlier ones).
@@ -320,11 +322,12 @@ class Station:
                     int(values.get("eol_mode", 1.0)),
                     bool(values.get("park_request", 0.0)),
                 )
-        po = self.plc.scan(t, self.plc_in, self._plc_view(self.last))
+        po = self.plc.scan(t, self.plc_in, view := self._plc_view(self.last))
         if self.plc_in.oil_set_point_c != self._oil_set:  # the bench's oil conditioning
             self._oil_set = self.plc_in.oil_set_point_c
             self.plant.set_oil_set_point(self._oil_set)
         valves, pump = self.tcu.step(t, command, tcu_view)
+        self.audit.step(t, values if self.matrix is not None else None, view)
         self.inputs = PlantInputs(
             valves,
             pump and po.pump_on,
