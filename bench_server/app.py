@@ -170,7 +170,8 @@ async def _serve(
             ctx = endpoint.EndpointContext(
                 cfg, station, config_path, run.stop, run.status, run.timing, run.due
             )
-            for kind in endpoint.enabled(cfg):
+            ctx.timing_log = timing_log  # the event log goes beside it
+            for kind in endpoint.enabled(cfg, timing_log):
                 ep = endpoint.make(kind, ctx)
                 await sup.start(ep)
                 ctx.opened[kind] = ep
