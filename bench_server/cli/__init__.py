@@ -4,6 +4,7 @@ Sub-commands::
 
     bench-server run [--config FILE] [--duration S] [--timing-log FILE] [real-time options]
     bench-server timing-report LOG [--png FILE] [--json]
+    bench-server audit LOG [--json] [--png FILE] [--pair NAME=A,B ...]
     bench-server check-config FILE [--print]
     bench-server experiment friction        [--config FILE] [--json] [--out DIR] [set-up options]
     bench-server experiment friction-steps  [--config FILE] [--json] [--out DIR]
@@ -17,8 +18,9 @@ Sub-commands::
     bench-server bench sweep | can | modbus [--json] ...
 
 One module per command group: :mod:`.config` (check-config), :mod:`.run` (run,
-timing-report), :mod:`.experiment`, :mod:`.sweep`, :mod:`.bench`; :mod:`.common` holds what
-they share (output, configuration loading, the :class:`~.common.Option` tables).
+timing-report), :mod:`.audit`, :mod:`.experiment`, :mod:`.sweep`, :mod:`.bench`;
+:mod:`.common` holds what they share (output, configuration loading, the
+:class:`~.common.Option` tables).
 
 Exit codes: 0 success, 2 bad configuration or usage (one line on stderr, no traceback).
 """
@@ -30,7 +32,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from bench_server import __version__
-from bench_server.cli import bench, config, experiment, run, sweep
+from bench_server.cli import audit, bench, config, experiment, run, sweep
 from bench_server.core.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -47,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"bench-server {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    for group in (config, run, experiment, sweep, bench):  # the order of --help
+    for group in (config, run, audit, experiment, sweep, bench):  # the order of --help
         group.add_parsers(sub)
     return parser
 

@@ -1,0 +1,290 @@
+"""The automation's timing from an event log (``bench-server audit``), sans I/O.
+
+The event log (:mod:`bench_server.io.events`) holds every command the bench took and every
+event it raised, stamped with the station's time.  From it:
+
+* ``heartbeat``: the periods between writes of the ``heartbeat`` tag, and their jitter
+  (|period - p50|);
+* ``pairs``: intervals from each occurrence of one command to the next occurrence of another
+  (at or after it, within :data:`WINDOW_S`); built in, ``release_to_apply``: from a pressure
+  command that falls to the next rise of another element's pressure command (the realised
+  tau of an overlap shift);
+* ``reactions``: from each bench event to the automation's next command after it (writes of
+  ``heartbeat`` are beats, not reactions, and do not count);
+* ``commands`` (counts) and ``faults`` (communication faults, start and end).
+
+A pattern is ``KIND:NAME[:up|:down|=VALUE]``: ``write:heartbeat``, ``event:at_speed``,
+``can_cmd:pressure_bar.K81:down``, ``can_cmd:park_request=1``, ``uds:0x31``.  NAME is the tag
+(``write``), the signal (``can_cmd``), the service id (``uds``), else the ``name`` field; ``*``
+is any.  ``up``/``down``: the value rose/fell against the same name's previous value (CAN and
+writes share the names); ``=VALUE``: the value (``uds``: the response's first byte) equals it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import json
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from bench_server.core.errors import BenchValueError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterable, Sequence
+
+VERSION = 1
+#: longest interval of a pair
+WINDOW_S = 5.0
+COMMANDS = ("write", "can_cmd", "uds")
+_NAME_FIELD = {"write": "tag", "can_cmd": "signal", "uds": "sid"}
+_VALUE_FIELD = {"uds": "response"}
+_PRESSURE = "pressure_bar."
+
+
+def read_events(lines: Iterable[str], source: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Parse an event log's lines; return its header and its entries, in order.
+
+    A last line without its newline (a crash mid-write) is dropped.
+
+    :raises BenchValueError: naming ``source``, if it is not an event log of this version.
+    """
+    text = list(lines)
+    if text and not text[-1].endswith("\n"):
+        text.pop()
+    if not text:
+        raise BenchValueError(f"{source}: empty, not a bench-server event log")
+    rows: list[dict[str, Any]] = []
+    for i, raw in enumerate(text, 1):
+        try:
+            row = json.loads(raw)
+        except ValueError:
+            raise BenchValueError(f"{source}: line {i} is not JSON") from None
+        if not isinstance(row, dict) or "kind" not in row or (i > 1 and "t_s" not in row):
+            raise BenchValueError(f"{source}: line {i} is not an event log entry")
+        rows.append(row)
+    head = rows[0]
+    if head["kind"] != "header":
+        raise BenchValueError(f"{source}: no header line, not a bench-server event log")
+    if head.get("version") != VERSION:
+        raise BenchValueError(f"{source}: unsupported event log version {head.get('version')!r}")
+    return head, rows[1:]
+
+
+@dataclass(frozen=True, slots=True)
+class Pattern:
+    """Which entries an end of a pair matches (see the module)."""
+
+    kind: str
+    name: str
+    edge: str | None = None
+    value: str | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> Pattern:
+        """Parse ``KIND:NAME[:up|:down|=VALUE]``.
+
+        :raises BenchValueError: naming the pattern.
+        """
+        kind, sep, rest = text.partition(":")
+        if not sep or not kind or not rest:
+            raise BenchValueError(f"pattern {text!r}: not KIND:NAME[:up|:down|=VALUE]")
+        edge = value = None
+        for e in ("up", "down"):
+            if rest.endswith(f":{e}"):
+                rest, edge = rest[: -len(e) - 1], e
+        if edge is None and "=" in rest:
+            rest, _, value = rest.rpartition("=")
+            rest = rest.removesuffix(":")
+        if not rest or (edge is not None and kind not in ("write", "can_cmd")):
+            raise BenchValueError(f"pattern {text!r}: up/down only for write and can_cmd")
+        if kind == "uds" and rest != "*":
+            try:
+                rest = str(int(rest, 0))
+            except ValueError:
+                raise BenchValueError(f"pattern {text!r}: the service id like 0x31") from None
+        return cls(kind, rest, edge, value)
+
+    def matches(self, row: dict[str, Any], move: str | None) -> bool:
+        """Whether ``row`` (whose value moved ``move``: up, down or None) is one of these."""
+        if row["kind"] != self.kind:
+            return False
+        if self.name != "*" and str(row.get(_NAME_FIELD.get(self.kind, "name"))) != self.name:
+            return False
+        if self.edge is not None and move != self.edge:
+            return False
+        if self.value is None:
+            return True
+        return _same(row.get(_VALUE_FIELD.get(self.kind, "value")), self.value)
+
+
+def _same(v: Any, want: str) -> bool:
+    try:
+        return float(v) == float(want)
+    except (TypeError, ValueError):
+        return str(v) == want
+
+
+def moves(rows: Sequence[dict[str, Any]]) -> list[str | None]:
+    """Per entry: ``up``/``down`` if a write or CAN command changed its name's value, else None."""
+    last: dict[Any, Any] = {}
+    out: list[str | None] = []
+    for row in rows:
+        move = None
+        kind = row["kind"]
+        if kind in ("write", "can_cmd"):
+            name, v = row.get(_NAME_FIELD[kind]), row.get("value")
+            prev = last.get(name)
+            if isinstance(prev, int | float) and isinstance(v, int | float):
+                move = "up" if v > prev else "down" if v < prev else None
+            last[name] = v
+        out.append(move)
+    return out
+
+
+def stats_ms(values_ms: Sequence[float], keys: Sequence[str]) -> dict[str, float | None]:
+    """Return the named statistics (p50, p99, min, max, mean, std) of millisecond values."""
+    if not len(values_ms):
+        return dict.fromkeys(keys)
+    v = np.asarray(values_ms, dtype=np.float64)
+    fns: dict[str, Callable[[], Any]] = {
+        "p50": lambda: np.percentile(v, 50.0),
+        "p99": lambda: np.percentile(v, 99.0),
+        "min": v.min,
+        "max": v.max,
+        "mean": v.mean,
+        "std": v.std,
+    }
+    return {k: round(float(fns[k]()), 6) for k in keys}
+
+
+def _ms(dt_s: float) -> float:
+    return round(dt_s * 1e3, 6)  # the stamps are whole nanoseconds: no 100.99999999999999 ms
+
+
+def pair_intervals(
+    rows: Sequence[dict[str, Any]],
+    a: Pattern,
+    b: Pattern,
+    mv: Sequence[str | None] | None = None,
+) -> list[float]:
+    """For each entry matching ``a``: ms to the first other entry matching ``b`` at or after it."""
+    mv = moves(rows) if mv is None else mv
+    bs = [i for i, r in enumerate(rows) if b.matches(r, mv[i])]
+    tb = [rows[i]["t_s"] for i in bs]
+    out = []
+    for i, r in enumerate(rows):
+        if not a.matches(r, mv[i]):
+            continue
+        j = bisect.bisect_left(tb, r["t_s"])
+        while j < len(bs) and bs[j] == i:
+            j += 1
+        if j < len(bs) and tb[j] - r["t_s"] <= WINDOW_S:
+            out.append(_ms(tb[j] - r["t_s"]))
+    return out
+
+
+def release_to_apply(rows: Sequence[dict[str, Any]], mv: Sequence[str | None]) -> list[float]:
+    """Ms from each falling pressure command to the next rise of another element's one."""
+
+    def pressure(i: int, edge: str) -> str | None:
+        r = rows[i]
+        name = r.get(_NAME_FIELD.get(r["kind"], ""))
+        ok = mv[i] == edge and isinstance(name, str) and name.startswith(_PRESSURE)
+        return name if ok else None
+
+    rises = [(rows[i]["t_s"], i, n) for i in range(len(rows)) if (n := pressure(i, "up"))]
+    times = [t for t, _, _ in rises]
+    out = []
+    for i in range(len(rows)):
+        el = pressure(i, "down")
+        if el is None:
+            continue
+        t = rows[i]["t_s"]
+        j = bisect.bisect_left(times, t)
+        while j < len(rises) and rises[j][2] == el:
+            j += 1
+        if j < len(rises) and times[j] - t <= WINDOW_S:
+            out.append(_ms(times[j] - t))
+    return out
+
+
+def reactions(rows: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
+    """Per event name: ms from each event to the next command after it (beats do not count)."""
+    out: dict[str, list[float]] = {}
+    pending: list[tuple[str, float]] = []
+    for r in rows:
+        kind = r["kind"]
+        if kind == "event":
+            pending.append((str(r.get("name")), r["t_s"]))
+            out.setdefault(str(r.get("name")), [])
+        elif kind in COMMANDS and not (kind == "write" and r.get("tag") == "heartbeat"):
+            for name, t in pending:
+                out[name].append(_ms(r["t_s"] - t))
+            pending = []
+    return out
+
+
+def faults(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Return the communication faults: name, start and end (None: not ended), by their start."""
+    out: list[dict[str, Any]] = []
+    open_: dict[tuple[Any, Any], dict[str, Any]] = {}
+    for r in rows:
+        key = (r.get("name"), r.get("endpoint"))
+        if r["kind"] == "fault_start":
+            open_[key] = {"name": r.get("name"), "start": r["t_s"], "end": None}
+            out.append(open_[key])
+        elif r["kind"] == "fault_end" and key in open_:
+            open_.pop(key)["end"] = r["t_s"]
+    return out
+
+
+@dataclass
+class Audit:
+    """The report (:meth:`as_dict`) and the values behind its histograms."""
+
+    report: dict[str, Any]
+    series: dict[str, list[float]] = field(default_factory=dict)
+
+
+PERIOD_KEYS = ("p50", "p99", "min", "max", "mean", "std")
+PAIR_KEYS = ("p50", "p99", "min", "max")
+
+
+def audit(rows: Sequence[dict[str, Any]], pairs: dict[str, tuple[Pattern, Pattern]]) -> Audit:
+    """Return the report of an event log's entries, with ``pairs`` besides the built-in one."""
+    mv = moves(rows)
+    beats = [r["t_s"] for r in rows if r["kind"] == "write" and r.get("tag") == "heartbeat"]
+    periods = [_ms(b - a) for a, b in itertools.pairwise(beats)]
+    p50 = stats_ms(periods, ("p50",))["p50"]
+    jitter = [round(abs(p - p50), 6) for p in periods] if p50 is not None else []
+    intervals = {"release_to_apply": release_to_apply(rows, mv)}
+    for name, (a, b) in pairs.items():
+        intervals[name] = pair_intervals(rows, a, b, mv)
+    react = reactions(rows)
+    report: dict[str, Any] = {
+        "heartbeat": {
+            "period_ms": stats_ms(periods, PERIOD_KEYS),
+            "count": len(beats),
+            "jitter_ms": stats_ms(jitter, ("p99",)),
+        },
+        "pairs": {
+            n: {"interval_ms": stats_ms(v, PAIR_KEYS), "count": len(v)}
+            for n, v in intervals.items()
+        },
+        "reactions": {
+            n: {"ms": {**stats_ms(v, ("p50", "p99")), "count": len(v)}} for n, v in react.items()
+        },
+        "commands": {
+            "writes": sum(r["kind"] == "write" for r in rows),
+            "can_cmd": sum(r["kind"] == "can_cmd" for r in rows),
+            "uds": sum(r["kind"] == "uds" for r in rows),
+        },
+        "faults": faults(rows),
+    }
+    series = {"heartbeat period": periods}
+    series |= {f"pair {n}": v for n, v in intervals.items()}
+    series |= {f"reaction {n}": v for n, v in react.items()}
+    return Audit(report, series)
