@@ -121,10 +121,13 @@ class Pattern:
 
 
 def _same(v: Any, want: str) -> bool:
-    try:
-        return float(v) == float(want)
-    except (TypeError, ValueError):
-        return str(v) == want
+    """Whether ``v`` is ``want``: as numbers (``1``, ``1.0``, ``0x71``) if both are, else text."""
+    if isinstance(v, int | float):
+        try:
+            return float(v) == float(int(want, 0) if want.lower().startswith("0x") else want)
+        except ValueError:
+            pass
+    return str(v) == want
 
 
 def moves(rows: Sequence[dict[str, Any]]) -> list[str | None]:
