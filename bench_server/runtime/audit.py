@@ -233,14 +233,19 @@ def reactions(rows: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
 def faults(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Return the communication faults: name, start and end (None: not ended), by their start."""
     out: list[dict[str, Any]] = []
-    open_: dict[tuple[Any, Any], dict[str, Any]] = {}
+    running: list[tuple[Any, Any, dict[str, Any]]] = []  # name, endpoint, the reported fault
     for r in rows:
-        key = (r.get("name"), r.get("endpoint"))
+        name, ep = r.get("name"), r.get("endpoint")
         if r["kind"] == "fault_start":
-            open_[key] = {"name": r.get("name"), "start": r["t_s"], "end": None}
-            out.append(open_[key])
-        elif r["kind"] == "fault_end" and key in open_:
-            open_.pop(key)["end"] = r["t_s"]
+            out.append({"name": name, "start": r["t_s"], "end": None})
+            running.append((name, ep, out[-1]))
+        elif r["kind"] == "fault_end":  # ends the last one started of that name (and endpoint)
+            for i in range(len(running) - 1, -1, -1):
+                n, e, f = running[i]
+                if n == name and (ep is None or e is None or e == ep):
+                    f["end"] = r["t_s"]
+                    del running[i]
+                    break
     return out
 
 

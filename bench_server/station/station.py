@@ -140,7 +140,7 @@ class Station:
             if self.sensing is not None:
                 self.sensing.restart()
             self._set_command(pressures)
-            self.plc_in.output_speed_set_rad_s = req.output_speed_rad_s
+            self.write("output_speed_set_rad_s", req.output_speed_rad_s)  # in the audit too
             self.plc.speed_sp = req.output_speed_rad_s if self.plc.drives_on else 0.0
             self.inputs = replace(self.inputs, output_speed_set_rad_s=self.plc.speed_sp)
         elif isinstance(req, SetParam):

@@ -159,14 +159,18 @@ def test_commands_and_faults() -> None:
         can(600, "pump_enable", 1.0),
         {"t_s": 0.7, "kind": "fault_start", "name": "lag", "endpoint": "can", "kind_": "delay"},
         {"t_s": 1.5, "kind": "fault_end", "name": "drop", "endpoint": "modbus"},
+        {"t_s": 1.55, "kind": "fault_end", "name": "lag", "endpoint": "opcua"},  # not that one
         uds(1600, 0x3E, 0x7E),
         uds(1601, 0x3E, 0x7E),
+        {"t_s": 2.0, "kind": "fault_start", "name": "drop", "endpoint": "modbus"},
+        {"t_s": 2.25, "kind": "fault_end", "name": "drop"},  # no endpoint: the one of that name
     ]
     rep = audit(rows, {}).report
     assert rep["commands"] == {"writes": 1, "can_cmd": 1, "uds": 2}
     assert rep["faults"] == [
         {"name": "drop", "start": 0.5, "end": 1.5},
         {"name": "lag", "start": 0.7, "end": None},
+        {"name": "drop", "start": 2.0, "end": 2.25},
     ]
 
 

@@ -16,7 +16,7 @@ from bench_server.io.can_matrix import encode_command
 from bench_server.io.events import EventsKind
 from bench_server.plant.kernel import FastBench
 from bench_server.station import Station
-from bench_server.station.requests import SetParam
+from bench_server.station.requests import Reset, SetParam
 from tests.helpers import scopes
 
 if TYPE_CHECKING:
@@ -57,10 +57,13 @@ def test_writes_name_their_source_and_the_value_the_plc_took(station: Station) -
     station.write("heartbeat", 7.0, "modbus")
     station.write("estop", 1.0, "opcua")
     station.apply(SetParam(name="input_torque_nm", value=60))
+    station.apply(Reset(gear="4", output_speed_rad_s=50.0))  # a set point written, too
+    station.apply(SetParam(name="gear", value="3"))  # a TCU command, not the PLC's
     assert entries(station) == [
         (0.001, "write", {"source": "modbus", "tag": "heartbeat", "value": 7}),
         (0.001, "write", {"source": "opcua", "tag": "estop", "value": True}),
         (0.001, "write", {"source": "control", "tag": "input_torque_set_nm", "value": 60.0}),
+        (0.001, "write", {"source": "control", "tag": "output_speed_set_rad_s", "value": 50.0}),
     ]
     assert type(station.audit[0][2]["value"]) is int
 
