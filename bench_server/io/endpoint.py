@@ -159,7 +159,11 @@ async def cancel(task: asyncio.Task[Any] | None) -> None:
 
 
 def enabled(cfg: BenchConfig, timing_log: str | None = None) -> list[str]:
-    """Return the kinds the configuration (and the run's ``timing_log``) switch on, in order."""
+    """Return the kinds the configuration switches on, in registry order.
+
+    :param timing_log: the run's timing log (``run_server``'s, None: none); the ``events`` kind
+        writes beside it, and into a recording folder.
+    """
     on = {
         "faults": cfg.faults.enabled,
         "can": cfg.can.enabled,
@@ -169,7 +173,7 @@ def enabled(cfg: BenchConfig, timing_log: str | None = None) -> list[str]:
         "opcua": cfg.opcua.enabled,
         "telemetry": cfg.telemetry.enabled,
         "record": cfg.record.dir is not None,
-        "events": (timing_log or cfg.runtime.timing_log or cfg.record.dir) is not None,
+        "events": (timing_log or cfg.record.dir) is not None,
     }
     return [k for k in KINDS if on[k]]
 

@@ -117,7 +117,7 @@ class EventsKind(Endpoint):
 
     def __init__(self, ctx: EndpointContext) -> None:
         """Keep where the files go; they open in :meth:`open`."""
-        log = ctx.timing_log or ctx.cfg.runtime.timing_log
+        log = ctx.timing_log  # the run's, not the configuration's: run_server may have none
         self._field = "runtime.timing_log" if log is not None else "record.dir"
         self.paths = event_paths(log, ctx.cfg.record.dir)
         self._due: Callable[[], float | None] = ctx.due

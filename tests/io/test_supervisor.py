@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import pytest
 
@@ -121,7 +121,8 @@ def test_an_endpoint_that_does_not_close_is_given_up_after_the_grace_time(
 
 def test_every_registered_kind_is_one_module_with_a_make_factory() -> None:
     assert list(endpoint.KINDS) == [
-        "can", "socketcand", "control", "modbus", "opcua", "telemetry", "record", "events",
+        "faults", "can", "socketcand", "control", "modbus", "opcua", "telemetry", "record",
+        "events",
     ]  # fmt: skip
     for kind, module in endpoint.KINDS.items():
         mod = importlib.import_module(module)
@@ -129,19 +130,14 @@ def test_every_registered_kind_is_one_module_with_a_make_factory() -> None:
 
 
 def test_the_configuration_switches_kinds_on_in_registry_order() -> None:
-    assert endpoint.enabled(load_config()) == [  # the events beside the default timing log
-        "can", "socketcand", "control", "modbus", "opcua", "telemetry", "events",
+    assert endpoint.enabled(load_config()) == [
+        "faults", "can", "socketcand", "control", "modbus", "opcua", "telemetry",
     ]  # fmt: skip
-    off: dict[str, tuple[Any, str]] = {
-        k: (False, "t") for k in ("can.enabled", "modbus.enabled", "opcua.enabled")
-    }
-    off["runtime.timing_log"] = (None, "t")
+    # the event log goes beside the run's timing log
+    assert endpoint.enabled(load_config(), "t.bstl")[-1] == "events"
+    off = {k: (False, "t") for k in ("can.enabled", "modbus.enabled", "opcua.enabled")}
     cfg = load_config(None, {**off, "record.dir": ("out", "t")})
-    assert endpoint.enabled(cfg) == ["control", "telemetry", "record", "events"]
-    # the event log goes beside a timing log too, from the configuration or the run
-    cfg = load_config(None, {**off, "runtime.timing_log": ("t.bstl", "t")})
-    assert endpoint.enabled(cfg) == ["control", "telemetry", "events"]
-    assert endpoint.enabled(load_config(None, off), "t.bstl") == ["control", "telemetry", "events"]
+    assert endpoint.enabled(cfg) == ["faults", "control", "telemetry", "record", "events"]
 
 
 def test_a_real_endpoint_that_cannot_listen_releases_the_ones_opened_before_it(
