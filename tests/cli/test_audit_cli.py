@@ -177,3 +177,23 @@ def test_a_bad_pair_is_a_usage_error() -> None:
     proc = audit("x.jsonl", "--pair", "p=event:at_speed:up,write:heartbeat")
     assert proc.returncode == 2
     assert "up/down only for write and can_cmd" in proc.stderr
+
+
+def test_a_scheduled_communication_fault_is_in_the_audit_with_its_start_and_end(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "f.toml").write_text(
+        'seed = 1\n[[fault]]\nname = "slow plc"\nendpoint = "modbus"\nkind = "delay"\n'
+        'direction = "to_client"\ndelay_ms = 5.0\nstart_s = 0.2\nduration_s = 0.3\n'
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench_server", "run", "--duration", "0.8", "--faults", "f.toml",
+         "--timing-log", "t.bstl", "--telemetry", "tcp://127.0.0.1:*",
+         "--control", "tcp://127.0.0.1:*", "--modbus-port", "0", "--no-opcua",
+         "--socketcand-port", "0"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    rep = audit(str(tmp_path / "t.bstl"), "--json")
+    assert rep.returncode == 0, rep.stderr
+    assert json.loads(rep.stdout)["faults"] == [{"name": "slow plc", "start": 0.2, "end": 0.5}]
