@@ -105,9 +105,7 @@ class FaultsKind(Endpoint):
 
     def _step(self, station: Station) -> None:
         for what, imp in self.layer.update(station.t_s, self._signal):
-            audit = getattr(station, "audit", None)
-            if audit is not None:
-                audit.append((station.t_s, what, imp.describe()))
+            station.audit.append((station.t_s, what, imp.describe()))
             for owner in [*self.proxies.values(), *self.hooks]:
                 hook = owner.fault_started if what == "fault_start" else owner.fault_ended
                 self._pending.append(hook(imp))
