@@ -13,12 +13,12 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
-from bench_server.config.station import station_parts
+from bench_server.config.station import build_matrix, station_parts
 from bench_server.core.errors import BenchError, BenchValueError
 from bench_server.plant.kernel import BatchBench
 from bench_server.plant.models.effects import X_TSET
 from bench_server.station import Station
-from bench_server.sweep.overlap import OverlapUpshift, defects_of
+from bench_server.sweep.overlap import OverlapUpshift, OverlapUpshiftTimed, defects_of
 
 if TYPE_CHECKING:
     from bench_server.config.schema import BenchConfig
@@ -72,10 +72,11 @@ def with_defects(cfg: BenchConfig, factors: dict[str, float]) -> BenchConfig:
 
 @dataclass(frozen=True, slots=True)
 class Shift:
-    """Which shift the procedure runs."""
+    """Which shift the procedure runs, and how it is timed (``routine`` or ``timed``)."""
 
     from_gear: str = "3"
     to_gear: str = "4"
+    procedure: str = "routine"
 
 
 def run_chunk(
@@ -98,9 +99,19 @@ def run_chunk(
     cfg = with_defects(cfg, defects)
     batch = BatchBench(params, n)
     parts = station_parts(cfg, params, _Row(batch, 0))  # read the configuration once
-    servers = [Station(replace(parts, plant=_Row(batch, b))) for b in range(n)]
+    timed = shift.procedure == "timed"
+    # the timed procedure talks CAN: every station gets its own matrix (its receive state)
+    servers = [
+        Station(
+            replace(parts, plant=_Row(batch, b), matrix=build_matrix(cfg, params, None))
+            if timed
+            else replace(parts, plant=_Row(batch, b))
+        )
+        for b in range(n)
+    ]
+    kind = OverlapUpshiftTimed if timed else OverlapUpshift
     procs = [
-        OverlapUpshift.with_defaults(
+        kind.with_defaults(
             v, from_gear=shift.from_gear, to_gear=shift.to_gear,
             key_mask=cfg.uds.key_mask, keep_trace=i in traces,
         )

@@ -40,7 +40,10 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from automation.strain import TieUp
+from bench_server.ecu.uds.routines import OverlapShiftRoutine
 from bench_server.plc.program import Fault, Mode
+from bench_server.sweep import comm as comm_mod
+from bench_server.sweep.comm import Comm
 
 if TYPE_CHECKING:
     from bench_server.station import Station
@@ -87,6 +90,24 @@ def defects_of(variant: dict[str, float]) -> dict[str, float]:
     return {k: v for k, v in variant.items() if "." in k}
 
 
+#: the tester's UDS timing: P2 (answer or 0x78 within), P2* (after a 0x78), attempts per request
+P2_S, P2_STAR_S, UDS_ATTEMPTS = 0.2, 5.0, 3
+#: the automation's cyclic command frames: every 10 ms, and at once on a change
+COMMAND_PERIOD_S = 0.01
+#: the procedures: the TCU-timed routine 0x0201, or timed by the procedure over CAN
+PROCEDURES = ("routine", "timed")
+#: the timed procedure does what routine 0x0201 does, with the routine's own settings
+SHIFT_BAR = OverlapShiftRoutine.shift_pressure_bar
+ADJUST_S = OverlapShiftRoutine.adjust_delay_s
+SYNC_TOLERANCE = OverlapShiftRoutine.sync_tolerance
+SYNC_TIMEOUT_S = OverlapShiftRoutine.timeout_s
+TIMED_OUT = "the TCU reported a command timeout (its safe state: zero pressure)"
+
+
+def _ns(t_s: float) -> int:
+    return round(t_s * 1e9)
+
+
 #: CSV columns of a result, in order
 COLUMNS = (
     "variant", *PARAMS, "status", "synchronised", "sync_time_ms", "torque_before_nm",
@@ -94,6 +115,11 @@ COLUMNS = (
     "fault_code",
     "shift_start_s", "simulated_s", "pass_synchronised", "pass_sync_time", "pass_torque_dip",
     "pass_torque_peak", "pass_tie_up", "pass_plc_running", "verdict", "failed", "error",
+)  # fmt: skip
+#: more columns when the procedure is timed or a communication factor is given (after
+#: ``variant``): the procedure, every factor, the realised tau, frames and UDS messages lost
+COMM_COLUMNS = (
+    "procedure", *comm_mod.FACTORS, "tau_realised_ms", "can_frames_lost", "uds_lost",
 )  # fmt: skip
 
 
@@ -104,13 +130,19 @@ def gear_code(gear: str) -> int:
 
 @dataclass
 class OverlapUpshift:
-    """One variant of the procedure, stepped by :func:`~bench_server.sweep.batch.run_chunk`."""
+    """One variant of the procedure, stepped by :func:`~bench_server.sweep.batch.run_chunk`.
+
+    Everything it sends and receives goes through :attr:`comm` (a perfect link without
+    communication factors: what is sent arrives in the same cycle).
+    """
 
     values: dict[str, float]
     from_gear: str = "3"
     to_gear: str = "4"
     key_mask: int = 0x5A3C96E1
     keep_trace: bool = False
+    comm: Comm = field(default_factory=lambda: Comm(comm_mod.factors_of({})))
+    comm_columns: bool = False  # the row carries COMM_COLUMNS
     phase: str = "start"  # start -> settle -> shift -> after -> done
     before_nm: float = 0.0
     t_min_nm: float = float("inf")
@@ -119,7 +151,9 @@ class OverlapUpshift:
     e_c2_j: float = 0.0
     status: int | None = None
     sync_ms: int | None = None
+    tau_ms: float | None = None  # the tau the shift ran with (routine: its record)
     error: str = ""
+    comm_error: bool = False  # the error is the link's: no verdict (row verdict "error")
     t_phase_s: float = 0.0  # when the present phase began
     t_shift_s: float = 0.0
     plc_ok_at_shift: bool = False
@@ -128,11 +162,26 @@ class OverlapUpshift:
     _c: tuple[int, int] = (0, 0)
     _beat_s: float = 0.0
     _beat: int = 0
+    # the tester's one outstanding UDS request, its attempts, P2 deadline, continuation
+    _req: bytes | None = None
+    _attempts: int = 0
+    _deadline_ns: int = 0
+    _pending: bool = False  # a 0x78 came for it
+    _then: Any = None
+
+    procedure = "routine"
 
     @classmethod
     def with_defaults(cls, given: dict[str, float], **kw: Any) -> OverlapUpshift:
-        """Make a variant: the given parameters over the defaults."""
-        return cls({k: given.get(k, d) for k, (d, _, _) in PARAMS.items()}, **kw)
+        """Make a variant: the given parameters over the defaults.
+
+        Communication factors among ``given`` (:data:`bench_server.sweep.comm.FACTORS`) set
+        up :attr:`comm` and the row's communication columns.
+        """
+        values = {k: given.get(k, d) for k, (d, _, _) in PARAMS.items()}
+        factors = {k: v for k, v in given.items() if k in comm_mod.FACTORS}
+        kw.setdefault("comm_columns", bool(factors) or cls.procedure != "routine")
+        return cls(values, comm=Comm(comm_mod.factors_of(factors)), **kw)
 
     def begin(self, s: Station) -> None:
         """Step 1 (before the first cycle)."""
@@ -159,18 +208,72 @@ class OverlapUpshift:
         for n in s.params.train.element_names:
             s.set_param(f"pressure_bar.{n}", hold if n in els else 0.0)
 
-    def _ask(self, s: Station, req: bytes) -> bytes | None:
-        """One UDS request; the positive answer, or None with the error recorded."""
-        replies = s.uds_request(req)
-        if not replies:
-            self.error = f"no answer to {req[:1].hex()}"
-            return None
-        r = replies[-1]
-        if r[0] == 0x7F and not (len(r) >= 3 and r[2] == 0x78):
-            self.error = f"NRC 0x{r[2]:02X} to service 0x{req[0]:02X}"
-            return None
-        return r
+    # -- the UDS tester: one request at a time, P2 timeout and retry ----------------------
+    def _send_uds(self, s: Station, req: bytes, then: Any = None) -> None:
+        """Send ``req``; ``then(s, answer)`` gets its positive answer."""
+        self._req, self._attempts, self._then = req, 0, then
+        self._transmit(s)
 
+    def _transmit(self, s: Station) -> None:
+        now = _ns(s.t_s)
+        self._attempts += 1
+        self._pending = False
+        self._deadline_ns = now + _ns(P2_S)
+        self.comm.uds_req.send(now, self._req)
+
+    def _pump(self, s: Station) -> None:
+        """Move what is due: requests to the station, its answers to the tester; P2 timeouts."""
+        c, now = self.comm, _ns(s.t_s)
+        while True:
+            moved = False
+            for req in c.uds_req.due(now):
+                moved = True
+                for r in s.uds_request(req):
+                    c.uds_rsp.send(now, r)
+            for r in c.uds_rsp.due(now):
+                moved = True
+                self._answer(s, r)
+            if moved:
+                continue
+            req = self._req
+            if req is None or now < self._deadline_ns:
+                return
+            if self._attempts < UDS_ATTEMPTS:
+                self._transmit(s)  # a real tester's retry
+                continue
+            self._req = None
+            p2 = P2_STAR_S if self._pending else P2_S
+            self._fail(
+                s, f"no answer to {req[:1].hex()} in {UDS_ATTEMPTS} attempts (P2 {p2:g} s)", True
+            )
+            return
+
+    def _answer(self, s: Station, r: bytes) -> None:
+        req = self._req
+        if req is None or not r:
+            return  # an answer to a request given up, or a repeated one
+        if r[0] == 0x7F and len(r) >= 3 and r[1] == req[0]:
+            if r[2] == 0x78:  # response pending: wait P2*
+                self._pending = True
+                self._deadline_ns = _ns(s.t_s) + _ns(P2_STAR_S)
+                return
+            self._req = None
+            where = "the routine" if self._pending else f"service 0x{req[0]:02X}"
+            retried = self._attempts > 1  # e.g. 27 02 again after its answer was lost
+            again = f" (attempt {self._attempts})" if retried else ""
+            self._fail(s, f"NRC 0x{r[2]:02X} to {where}{again}", retried)
+        elif r[0] == req[0] + 0x40:
+            self._req = None
+            if self._then is not None:
+                self._then(s, r)
+
+    def _fail(self, s: Station, error: str, comm_error: bool = False) -> None:
+        if not self.error:
+            self.error, self.comm_error = error, comm_error
+        if self.phase == "shift":
+            self._abort(s)
+
+    # -- the steps ---------------------------------------------------------------------
     def _enter(self, phase: str, t: float) -> None:
         self.phase, self.t_phase_s = phase, t
 
@@ -193,89 +296,114 @@ class OverlapUpshift:
             self._enter("settle", t)
         if self.phase == "settle" and t - self.t_phase_s >= self.values["settle_s"] - 1e-9:
             self._shift(s)
+        self._step(s)
         if self.phase == "after" and t - self.t_phase_s >= AFTER_S - 1e-9:
             self._enter("done", t)
+        self._commands(s)
+        self._pump(s)
+
+    def _step(self, s: Station) -> None:
+        """Time the shift by the procedure (the routine's timing is the TCU's)."""
+
+    def _commands(self, s: Station) -> None:
+        """Send and deliver the procedure's CAN command frames (the routine sends none)."""
 
     def _plc_ok(self, s: Station) -> bool:
         return s.plc_state() == (Mode.RUNNING, Fault.NONE)
 
-    def _shift(self, s: Station) -> None:
+    def _start_shift(self, s: Station) -> None:
         self._enter("shift", s.t_s)
         self.t_shift_s = s.t_s
         self.plc_ok_at_shift = self._plc_ok(s)
         self.before_nm = s.last.t_out_nm if s.last is not None else 0.0
         self.t_min_nm = self.t_max_nm = self.before_nm
+
+    def _shift(self, s: Station) -> None:
+        self._start_shift(s)
         s.uds_out.clear()
-        if self._ask(s, b"\x10\x03") is None:
-            return self._abort(s)
-        seed = self._ask(s, b"\x27\x01")
-        if seed is None or len(seed) < 6:
-            return self._abort(s)
+        self._send_uds(s, b"\x10\x03", self._session)
+
+    def _seed(self, s: Station, seed: bytes) -> None:
+        if len(seed) < 6:
+            return self._fail(s, f"short seed {seed.hex()}")
         key = int.from_bytes(seed[2:6], "big") ^ self.key_mask
-        if self._ask(s, b"\x27\x02" + key.to_bytes(4, "big")) is None:
-            return self._abort(s)
+        self._send_uds(s, b"\x27\x02" + key.to_bytes(4, "big"), self._routine)
+        return None
+
+    def _session(self, s: Station, _r: bytes) -> None:
+        self._send_uds(s, b"\x27\x01", self._seed)
+
+    def _routine(self, s: Station, _r: bytes) -> None:
         opts = bytes((gear_code(self.from_gear), gear_code(self.to_gear)))
         opts += int(self.values["tau_ms"]).to_bytes(2, "big")
-        r = self._ask(s, b"\x31\x01\x02\x01" + opts)
-        if r is None:
-            return self._abort(s)
-        if r[0] == 0x71:  # answered at once
-            self._final(s, r)
+        self._send_uds(s, b"\x31\x01\x02\x01" + opts, self._final)
 
     def _abort(self, s: Station) -> None:
         self._enter("done", s.t_s)
 
     def _final(self, s: Station, r: bytes) -> None:
+        if r[:4] != b"\x71\x01\x02\x01":
+            return self._fail(s, f"unexpected answer {r.hex()} to the routine")
         if len(r) >= 9:
-            status, sync_ms, _tau = struct.unpack(">BHH", r[4:9])
-            self.status, self.sync_ms = status, sync_ms
+            status, sync_ms, tau = struct.unpack(">BHH", r[4:9])
+            self.status, self.sync_ms, self.tau_ms = status, sync_ms, float(tau)
         else:
             self.error = f"short routine result {r.hex()}"
-        self._ask(s, b"\x10\x01")
+        self._send_uds(s, b"\x10\x01")
         self._gear(s, self.to_gear)
         self._enter("after", s.t_s)
+        return None
 
     def after_cycle(self, s: Station) -> None:
         """Step 4: after each cycle's plant step."""
         out = s.last
         if out is None or self.phase != "shift":
             return
-        t = out.t_out_nm
-        self.t_min_nm = min(self.t_min_nm, t)
-        self.t_max_nm = max(self.t_max_nm, t)
         i1, i2 = self._c
         dt = s.params.cycle_s
         self.e_c1_j += abs(out.element_torque_nm[i1] * out.slip_rad_s[i1]) * dt
         self.e_c2_j += abs(out.element_torque_nm[i2] * out.slip_rad_s[i2]) * dt
-        if self.tie is not None:
-            self.tie.add(s.t_s, out.w_in_rad_s, out.w_out_rad_s, out.pressures_bar[i2])
         if self.keep_trace:
             self.trace.append(
-                (s.t_s - self.t_shift_s, out.pressures_bar[i1], out.pressures_bar[i2], t,
-                 out.w_in_rad_s, out.element_torque_nm[i1], out.element_torque_nm[i2])
+                (s.t_s - self.t_shift_s, out.pressures_bar[i1], out.pressures_bar[i2],
+                 out.t_out_nm, out.w_in_rad_s, out.element_torque_nm[i1],
+                 out.element_torque_nm[i2])
             )  # fmt: skip
+        c, now = self.comm, _ns(s.t_s)
+        sample = (out.t_out_nm, out.w_in_rad_s, out.w_out_rad_s, out.pressures_bar[i2])
+        c.samples.send(now, (sample, s.tcu.timed_out))
+        for got, timed_out in c.samples.due(now):
+            self._sample(s, got, timed_out)
         while s.uds_out:
-            r = s.uds_out.popleft()
-            if r[:4] == b"\x71\x01\x02\x01":
-                self._final(s, r)
-                return
-            if r[0] == 0x7F and r[2] != 0x78:
-                self.error = f"NRC 0x{r[2]:02X} to the routine"
-                self._abort(s)
-                return
+            c.uds_rsp.send(now, s.uds_out.popleft())
+        self._pump(s)
+
+    def _sample(self, s: Station, got: tuple[float, ...], timed_out: bool) -> None:
+        """One sample of the bench's values as the procedure sees it (now)."""
+        if self.phase != "shift":
+            return
+        t, w_in, w_out, p_c2 = got
+        self.t_min_nm = min(self.t_min_nm, t)
+        self.t_max_nm = max(self.t_max_nm, t)
+        if self.tie is not None:
+            self.tie.add(s.t_s, w_in, w_out, p_c2)
 
     def done(self, s: Station) -> bool:
         """Tell whether the variant is over.
 
-        Over: its steps done and ``duration_s`` simulated, or ``timeout_s`` reached.
+        Over: its steps done, no UDS answer awaited and ``duration_s`` simulated, or
+        ``timeout_s`` reached.
         """
         t = s.t_s + 1e-9
-        if self.phase == "done":
+        if self.phase == "done" and self._req is None:
             return t >= self.values["duration_s"]
         return t >= self.values["timeout_s"]
 
+    def _tau_realised_ms(self) -> float | None:
+        return self.tau_ms
+
     def result(self, s: Station, index: int) -> dict[str, Any]:
-        """Return the variant's row (:data:`COLUMNS`)."""
+        """Return the variant's row (:data:`COLUMNS`, and :data:`COMM_COLUMNS` if asked)."""
         v = self.values
         if self.phase != "done" and not self.error:
             waiting = {"start": "for the output speed", "settle": "while settling",
@@ -296,8 +424,22 @@ class OverlapUpshift:
             "pass_tie_up": tie is not None and tie <= v["max_tie_up_ms"],
             "pass_plc_running": self.plc_ok_at_shift and self._plc_ok(s),
         }
+        extra: dict[str, Any] = {}
+        if self.comm_columns:
+            c = self.comm
+            extra = {
+                "procedure": self.procedure,
+                **c.factors,
+                "tau_realised_ms": self._tau_realised_ms(),
+                "can_frames_lost": sum(link.lost for link in c.can.values()),
+                "uds_lost": c.uds_req.lost + c.uds_rsp.lost,
+            }
+        # an error of the link is no verdict on the unit; the others fail, as they always did
+        ok = all(checks.values()) and not self.error
+        verdict = "error" if self.comm_error else "pass" if ok else "fail"
         return {
             "variant": index,
+            **extra,
             **v,
             "status": self.status,
             "synchronised": synced,
@@ -313,7 +455,149 @@ class OverlapUpshift:
             "shift_start_s": round(self.t_shift_s, 9) if self.phase != "start" else None,
             "simulated_s": round(s.t_s, 9),
             **checks,
-            "verdict": "pass" if all(checks.values()) and not self.error else "fail",
+            "verdict": verdict,
             "failed": " ".join(k.removeprefix("pass_") for k, ok in checks.items() if not ok),
             "error": self.error,
         }
+
+
+@dataclass
+class OverlapUpshiftTimed(OverlapUpshift):
+    """The same shift timed by the procedure itself, as the paper's automation does.
+
+    Instead of routine 0x0201 the procedure commands the element pressures over CAN (the
+    station's EOL command frames, :func:`~bench_server.io.can_matrix.encode_command`, every
+    10 ms and at once on a change), from ``begin`` on: t0 C2 at the routine's shift
+    pressure, t0 + tau C1 released, synchronisation (the bench's speeds within the
+    routine's tolerance of the to-gear's ratio) measured from its samples, 100 ms later the
+    to-gear at ``hold_bar``; no synchronisation within the routine's 3 s is status 1.
+    A TCU command timeout seen in the samples (the status frame's ``CmdTimeout``) makes the
+    row an error.
+    """
+
+    procedure = "timed"
+    _p: list[float] = field(default_factory=list)  # pressure commands, bar
+    _version: int = 0  # of the command; every change is a new one
+    _dirty: bool = False
+    _next_send_ns: int = 0
+    _counter: int = 0
+    _msgs: list[tuple[str, int, list[tuple[str, str]]]] = field(default_factory=list)
+    _arrived: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    _v_apply: int | None = None
+    _v_release: int | None = None
+    _release_ns: int = 0
+    _released: bool = False
+    _synced_ns: int | None = None
+    _ending: bool = False
+    _timed_out_seen: bool = False
+    _tau: float | None = None
+
+    def begin(self, s: Station) -> None:
+        """Step 1, with the command frames taking over from the station's manual command."""
+        mx: Any = s.matrix
+        if mx is None:
+            raise ValueError("the timed procedure needs the station's CAN matrix")
+        groups: dict[str, tuple[int, list[tuple[str, str]]]] = {}
+        for name, (msg, sig) in mx.rx_map.items():
+            groups.setdefault(msg.name, (msg.frame_id, []))[1].append((name, sig.name))
+        self._msgs = [(m, fid, sigs) for m, (fid, sigs) in groups.items()]
+        self._p = [0.0] * len(s.params.train.element_names)
+        super().begin(s)
+
+    def _set(self, pressures: dict[int, float]) -> int:
+        for k, v in pressures.items():
+            self._p[k] = v
+        self._version += 1
+        self._dirty = True
+        return self._version
+
+    def _gear(self, s: Station, gear: str) -> None:
+        els = s.params.train.gears[gear].elements
+        hold = self.values["hold_bar"]
+        names = s.params.train.element_names
+        self._set({k: hold if n in els else 0.0 for k, n in enumerate(names)})
+
+    def _signal(self, name: str, names: tuple[str, ...]) -> float:
+        if name.startswith("pressure_bar."):
+            return self._p[names.index(name.removeprefix("pressure_bar."))]
+        return {"pump_enable": 1.0, "eol_mode": 1.0}.get(name, 0.0)
+
+    def _commands(self, s: Station) -> None:
+        from bench_server.io.can_matrix import encode_command
+
+        now = _ns(s.t_s)
+        mx: Any = s.matrix
+        if self._dirty or now >= self._next_send_ns:
+            names = s.params.train.element_names
+            for i, (msg, fid, sigs) in enumerate(self._msgs):
+                values = {sig: self._signal(name, names) for name, sig in sigs}
+                data = encode_command(mx, msg, values, self._counter)
+                self.comm.can_link(i, fid).send(now, (fid, data, self._version))
+            self._counter += 1
+            self._next_send_ns = now + _ns(COMMAND_PERIOD_S)
+            self._dirty = False
+        for i, (_msg, fid, _sigs) in enumerate(self._msgs):
+            for fid_, data, version in self.comm.can_link(i, fid).due(now):
+                s.receive(fid_, data)
+                seen = self._arrived.setdefault(fid_, [])
+                if not seen or version > seen[-1][0]:
+                    seen.append((version, now))
+
+    def _shift(self, s: Station) -> None:
+        self._start_shift(s)
+        self._v_apply = self._set({self._c[1]: SHIFT_BAR})
+        self._release_ns = _ns(s.t_s) + _ns(self.values["tau_ms"] / 1000.0)
+        self.tau_ms = self.values["tau_ms"]
+
+    def _step(self, s: Station) -> None:
+        if self.phase != "shift":
+            return
+        now, t0 = _ns(s.t_s), _ns(self.t_shift_s)
+        if not self._released and now >= self._release_ns:
+            self._v_release = self._set({self._c[0]: 0.0})
+            self._released = True
+        if self._synced_ns is not None and now >= self._synced_ns + _ns(ADJUST_S):
+            self.status, self.sync_ms = 0, round((self._synced_ns - t0) / 1e6)
+        elif self._synced_ns is None and now - t0 > _ns(SYNC_TIMEOUT_S):
+            self.status, self.sync_ms = 1, 0xFFFF
+        else:
+            return
+        self._gear(s, self.to_gear)
+        self._ending = True
+
+    def after_cycle(self, s: Station) -> None:
+        """Step 4, and the end of the shift once the to-gear is commanded."""
+        super().after_cycle(s)
+        if self._ending and self.phase == "shift":
+            self._ending = False
+            self._enter("after", s.t_s)
+
+    def _sample(self, s: Station, got: tuple[float, ...], timed_out: bool) -> None:
+        self._timed_out_seen |= timed_out
+        super()._sample(s, got, timed_out)
+        if self.phase != "shift" or not self._released or self._synced_ns is not None:
+            return
+        _t, w_in, w_out, _p = got
+        to = float(s.params.train.gears[self.to_gear].ratio)
+        if abs(w_out) > 1.0 and abs(w_in / w_out - to) <= SYNC_TOLERANCE * abs(to):
+            self._synced_ns = _ns(s.t_s)
+
+    def _first_arrival(self, element: int, version: int | None, s: Station) -> int | None:
+        if version is None:
+            return None
+        mx: Any = s.matrix
+        name = s.params.train.element_names[element]
+        fid = mx.rx_map[f"pressure_bar.{name}"][0].frame_id
+        return next((t for v, t in self._arrived.get(fid, []) if v >= version), None)
+
+    def _tau_realised_ms(self) -> float | None:
+        return self._tau
+
+    def result(self, s: Station, index: int) -> dict[str, Any]:
+        """Return the row, with the realised tau: from the apply's arrival to the release's."""
+        if self._timed_out_seen and not self.error:
+            self.error, self.comm_error = TIMED_OUT, True
+        apply = self._first_arrival(self._c[1], self._v_apply, s)
+        release = self._first_arrival(self._c[0], self._v_release, s)
+        self._tau = None if apply is None or release is None else (release - apply) / 1e6
+        return super().result(s, index)
