@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,8 +41,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     params = load_bench_params(cfg, args.config)
     out = Path(args.out)
     try:
-        varied, variants = options.variants(args.param, params)
+        procedure = "timed" if args.procedure == "timed" else "routine"
+        varied, variants = options.variants(args.param, params, procedure)
         shift, off, on = options.shift(args.shift, params)
+        shift = replace(shift, procedure=procedure)
         plan = options.plan(args.workers, args.dask, args.chunk)
         options.output_folder(out)
     except options.OptionError as err:
@@ -72,7 +75,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         files += report.figures(rows, varied, out)
     passed = [r for r in rows if r["verdict"] == "pass"]
     summary: dict[str, Any] = {
-        "procedure": args.procedure,
+        "procedure": "overlap-shift" if procedure == "routine" else "overlap-shift-timed",
         "shift": f"{shift.from_gear}->{shift.to_gear}",
         "off_going_c1": off,
         "on_coming_c2": on,
@@ -80,6 +83,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         "passed": len(passed),
         "failed": len(rows) - len(passed),
         "errors": sum(1 for r in rows if r["error"]),
+        "verdicts": {k: sum(r["verdict"] == k for r in rows) for k in ("pass", "fail", "error")},
         **info,
         "command_s": time.perf_counter() - t0,
         "files": [str(f) for f in files] + [str(out / "summary.json")],
@@ -114,15 +118,19 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     )
     sw.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
     sw.add_argument(
-        "--procedure", choices=["overlap-shift"], default="overlap-shift",
-        help="test procedure (the automation's overlap_upshift, in process)",
+        "--procedure", choices=["overlap-shift", "routine", "timed"], default="overlap-shift",
+        help="test procedure: overlap-shift (= routine: the automation's overlap_upshift, "
+        "tau timed by the TCU's routine 0x0201) or timed (the same shift, tau timed by the "
+        "procedure, pressures over CAN command frames); in process",
     )  # fmt: skip
     sw.add_argument(
         "--param", action="append", default=[], metavar="NAME=SPEC",
         help="parameter and values: start:stop:step, a,b,c or one value; repeat for a grid. "
         "Names: tau (ms), input_torque (N*m), speed (rad/s), hold_bar, settle_s, duration_s, "
         "sync_time_min_ms, sync_time_max_ms, max_torque_dip_nm, max_torque_peak_nm, "
-        "max_tie_up_ms, tie_up_contact_bar",
+        "max_tie_up_ms, tie_up_contact_bar, <defect>.<element>; communication factors: "
+        "cmd_delay_ms, cmd_jitter_ms, answer_delay_ms, answer_jitter_ms, can_loss, "
+        "can_loss_burst (timed), uds_loss (routine), seed",
     )  # fmt: skip
     sw.add_argument("--shift", default="3-4", metavar="FROM-TO", help="single-swap shift (3-4)")
     sw.add_argument("--out", metavar="DIR", required=True, help="results.csv, figures, summary")

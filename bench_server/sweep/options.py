@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
 from bench_server.core.errors import BenchError
-from bench_server.sweep import overlap
+from bench_server.sweep import comm, overlap
 from bench_server.sweep.batch import Shift
 from bench_server.sweep.grid import GridError, parse_grid
 from bench_server.sweep.run import Plan
@@ -42,13 +42,15 @@ class OptionError(BenchError, ValueError):
 
 
 def variants(
-    specs: Sequence[str], params: BenchParams
+    specs: Sequence[str], params: BenchParams, procedure: str = "routine"
 ) -> tuple[tuple[str, ...], list[dict[str, float]]]:
     """Return the grid of ``--param NAME=SPEC`` options: (varied names, one dict per variant).
 
-    Names are the overlap-shift procedure's parameters and the defect factors of the bench's
-    shift elements; whole-number parameters must be whole, no variant may have
-    ``sync_time_min_ms`` above ``sync_time_max_ms``.
+    Names are the overlap-shift procedure's parameters, the defect factors of the bench's
+    shift elements and the communication factors (:data:`bench_server.sweep.comm.FACTORS`);
+    whole-number parameters must be whole, no variant may have ``sync_time_min_ms`` above
+    ``sync_time_max_ms``; CAN loss needs the timed procedure (the routine sends no command
+    frames), UDS loss the routine (the timed procedure sends no UDS request).
 
     :raises OptionError: for ``--param``.
     """
@@ -57,16 +59,28 @@ def variants(
     limits = {k: (lo, hi) for k, (_d, lo, hi) in overlap.PARAMS.items()}
     element_kinds = {k: f for k, f in KINDS.items() if k not in SENSOR_KINDS}
     limits |= overlap.defect_params(element_kinds, params.train.element_names)
+    limits |= {k: (lo, hi) for k, (_d, lo, hi) in comm.FACTORS.items()}
     try:
         varied, grid = parse_grid(specs, limits, overlap.ALIASES)
     except GridError as err:
         raise OptionError("--param", str(err).removeprefix("--param ")) from err
-    for name in overlap.INTEGER & set(varied):
+    for name in (overlap.INTEGER | comm.INTEGER) & set(varied):
         bad = [v[name] for v in grid if v[name] != int(v[name])]
         if bad:
-            raise OptionError(
-                "--param", f"{name} must be whole numbers (UDS record), got {bad[0]:g}"
-            )
+            why = "UDS record" if name in overlap.INTEGER else "a generator's seed"
+            raise OptionError("--param", f"{name} must be whole numbers ({why}), got {bad[0]:g}")
+    wrong = comm.CAN_ONLY if procedure == "routine" else comm.UDS_ONLY
+    for name in wrong & set(varied):
+        why = (
+            "the routine procedure sends no CAN command frames (use --procedure timed)"
+            if procedure == "routine"
+            else "the timed procedure sends no UDS request (use --procedure routine)"
+        )
+        raise OptionError("--param", f"{name}: {why}")
+    for v in grid:
+        problem = comm.burst_problem(v.get("can_loss", 0.0), v.get("can_loss_burst", 0.0))
+        if problem is not None:
+            raise OptionError("--param", problem)
     lo, hi = "sync_time_min_ms", "sync_time_max_ms"
     d_lo, d_hi = overlap.PARAMS[lo][0], overlap.PARAMS[hi][0]
     bad_v = next((v for v in grid if v.get(lo, d_lo) > v.get(hi, d_hi)), None)

@@ -14,7 +14,7 @@ import csv
 import json
 from typing import TYPE_CHECKING, Any
 
-from bench_server.sweep.overlap import COLUMNS
+from bench_server.sweep.overlap import COLUMNS, COMM_COLUMNS
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -25,10 +25,13 @@ MAX_SERIES = 8
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
     """One line per variant, the :data:`COLUMNS` (empty cell = no value).
 
-    Defect factor parameters (``slow_fill.K27``) get a column each after ``variant``.
+    Defect factor parameters (``slow_fill.K27``) get a column each after ``variant``, then
+    the :data:`COMM_COLUMNS` if the rows have them (timed procedure, communication factors).
     """
-    extra = sorted({k for r in rows for k in r} - {*COLUMNS, "trace"})  # defect factors
-    cols = (COLUMNS[0], *extra, *COLUMNS[1:])
+    keys = {k for r in rows for k in r}
+    extra = sorted(keys - {*COLUMNS, *COMM_COLUMNS, "trace"})  # defect factors
+    comm = [c for c in COMM_COLUMNS if c in keys]
+    cols = (COLUMNS[0], *extra, *comm, *COLUMNS[1:])
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
