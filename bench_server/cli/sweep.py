@@ -99,11 +99,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
+    n_err = summary["verdicts"]["error"]
+    errors = f" (of them {n_err} with verdict error: communication)" if n_err else ""
     if args.json:
         _emit(summary, True)
     else:
         print(
-            f"{len(rows)} variants, {len(passed)} pass, {len(rows) - len(passed)} fail; "
+            f"{len(rows)} variants, {len(passed)} pass, {len(rows) - len(passed)} fail"
+            f"{errors}; "
             f"{info['wall_s']:.1f} s on {info['workers']} worker(s) ({info['backend']}): "
             f"{info['variants_per_s']:.1f} variants/s, {info['real_time_factor']:.0f}x real time"
         )

@@ -31,6 +31,14 @@ and at the end (the automation's init checks the mode; a trip during the shift i
 test).  The row's ``failed`` names the checks that failed.  The automation samples over Modbus
 every ~2 ms, this procedure every cycle: near a limit its dip and peak can be a little larger
 than the automation's, its tie-up time different by about one sampling interval.
+
+Two timings of the same shift (``--procedure``): :class:`OverlapUpshift` (``routine``, the
+default) lets the TCU time tau in routine 0x0201; :class:`OverlapUpshiftTimed` (``timed``)
+times it itself, like the paper's automation, and commands the pressures by CAN command
+frames.  Both talk to the station through the links of :mod:`bench_server.sweep.comm`: a
+perfect link without communication factors, which gives the rows of a sweep without them.
+A communication error (a UDS request unanswered after its retries, a TCU command timeout)
+makes the row's verdict ``error``, not ``fail``.
 """
 
 from __future__ import annotations
@@ -357,18 +365,21 @@ class OverlapUpshift:
     def after_cycle(self, s: Station) -> None:
         """Step 4: after each cycle's plant step."""
         out = s.last
-        if out is None or self.phase != "shift":
+        if out is None:
             return
         i1, i2 = self._c
-        dt = s.params.cycle_s
-        self.e_c1_j += abs(out.element_torque_nm[i1] * out.slip_rad_s[i1]) * dt
-        self.e_c2_j += abs(out.element_torque_nm[i2] * out.slip_rad_s[i2]) * dt
-        if self.keep_trace:
-            self.trace.append(
-                (s.t_s - self.t_shift_s, out.pressures_bar[i1], out.pressures_bar[i2],
-                 out.t_out_nm, out.w_in_rad_s, out.element_torque_nm[i1],
-                 out.element_torque_nm[i2])
-            )  # fmt: skip
+        if self.phase == "shift":  # the plant's own figures, not what the procedure samples
+            dt = s.params.cycle_s
+            self.e_c1_j += abs(out.element_torque_nm[i1] * out.slip_rad_s[i1]) * dt
+            self.e_c2_j += abs(out.element_torque_nm[i2] * out.slip_rad_s[i2]) * dt
+            if self.keep_trace:
+                self.trace.append(
+                    (s.t_s - self.t_shift_s, out.pressures_bar[i1], out.pressures_bar[i2],
+                     out.t_out_nm, out.w_in_rad_s, out.element_torque_nm[i1],
+                     out.element_torque_nm[i2])
+                )  # fmt: skip
+        # the procedure samples every cycle (a TCU timeout counts in any phase); what it
+        # measures counts during the shift (_sample)
         c, now = self.comm, _ns(s.t_s)
         sample = (out.t_out_nm, out.w_in_rad_s, out.w_out_rad_s, out.pressures_bar[i2])
         c.samples.send(now, (sample, s.tcu.timed_out))

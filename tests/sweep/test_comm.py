@@ -3,8 +3,11 @@ procedure's verdicts tell a communication fault (error) from a unit's (fail) whe
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
@@ -18,7 +21,16 @@ from bench_server.sweep import options
 from bench_server.sweep.batch import Shift, run_chunk
 from bench_server.sweep.comm import Link, can_loss_model
 from bench_server.sweep.options import OptionError
-from bench_server.sweep.overlap import TIMED_OUT, OverlapUpshift, OverlapUpshiftTimed
+from bench_server.sweep.overlap import (
+    COMM_COLUMNS,
+    TIMED_OUT,
+    OverlapUpshift,
+    OverlapUpshiftTimed,
+)
+from bench_server.sweep.report import read_csv
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 SHORT = {"settle_s": 0.3, "duration_s": 1.6}
 
@@ -216,3 +228,48 @@ def test_a_burst_length_the_loss_rate_cannot_have_is_refused(bench: tuple[Any, A
         options.variants(["can_loss=0.8", "can_loss_burst=2"], params, "timed")
     _, grid = options.variants(["can_loss=0.5", "can_loss_burst=2", "seed=1:3:1"], params, "timed")
     assert len(grid) == 3
+
+
+def sweep(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "bench_server", "sweep", *args],
+        capture_output=True, text=True, timeout=240.0,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--param", "cmd_delay_ms=-1"], "--param: 'cmd_delay_ms=-1': -1 outside [0, 10000]"),
+        (["--procedure", "timed", "--param", "can_loss=0:1.2:0.4"],
+         "--param: 'can_loss=0:1.2:0.4': 1.2 outside [0, 1]"),
+        (["--param", "can_loss=0.1"], "--param: can_loss: the routine procedure sends no CAN"),
+    ],
+)  # fmt: skip
+def test_the_cli_refuses_bad_factors_with_exit_2(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    p = sweep(*args, "--out", str(tmp_path))
+    assert p.returncode == 2
+    assert p.stderr.startswith(f"bench-server: command line: {message}")
+    assert not (tmp_path / "results.csv").exists()
+
+
+def test_the_cli_runs_the_timed_procedure_with_factors(tmp_path: Path) -> None:
+    p = sweep("--procedure", "timed", "--param", "tau=250", "--param", "cmd_jitter_ms=0,10",
+              "--param", "seed=1:2:1", "--out", str(tmp_path), "--workers", "1",
+              "--no-figures", "--json")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    rows = read_csv(tmp_path / "results.csv")
+    with (tmp_path / "results.csv").open() as f:
+        header = f.readline().strip().split(",")
+    assert header[:13] == ["variant", *COMM_COLUMNS]
+    assert [(r["cmd_jitter_ms"], r["seed"]) for r in rows] == [
+        ("0.0", "1.0"), ("0.0", "2.0"), ("10.0", "1.0"), ("10.0", "2.0"),
+    ]  # fmt: skip
+    assert [r["tau_realised_ms"] for r in rows[:2]] == ["250.0", "250.0"]
+    assert rows[2]["tau_realised_ms"] != rows[3]["tau_realised_ms"]  # seeds differ
+    assert all(r["procedure"] == "timed" for r in rows)
+    summary = json.loads(p.stdout)
+    assert summary["procedure"] == "overlap-shift-timed"
+    assert sum(summary["verdicts"].values()) == 4
