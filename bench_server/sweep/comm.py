@@ -73,10 +73,10 @@ def burst_problem(p: float, burst: float) -> str | None:
     L = 0 is Bernoulli; otherwise L >= 1 frames, and the good-to-bad probability
     p / (1 - p) / L must be a probability (p <= L / (L + 1)).
     """
+    if 0.0 < burst < 1.0:
+        return f"can_loss_burst is a mean burst length in frames (>= 1, 0 = none), got {burst:g}"
     if burst == 0.0 or p in (0.0, 1.0):
         return None
-    if burst < 1.0:
-        return f"can_loss_burst is a mean burst length in frames (>= 1, 0 = none), got {burst:g}"
     if p > burst / (burst + 1.0):
         return (
             f"can_loss {p:g} cannot have bursts of mean length {burst:g} "

@@ -216,9 +216,8 @@ def test_bad_factors_are_refused_naming_the_parameter(
     bench: tuple[Any, Any], spec: str, procedure: str, message: str
 ) -> None:
     _, params = bench
-    specs = [spec, "can_loss=0.1"] if spec.startswith("can_loss_burst") else [spec]
     with pytest.raises(OptionError) as err:
-        options.variants(specs, params, procedure)
+        options.variants([spec], params, procedure)
     assert str(err.value) == message
 
 
