@@ -148,11 +148,17 @@ def test_the_jitter_of_a_seed_is_the_same_and_another_seed_differs(
     assert rows[0]["tau_realised_ms"] != 250.0  # jittered
     assert rows[2]["tau_realised_ms"] != rows[0]["tau_realised_ms"]
     # the arrival times themselves
-    _, p1, _, _ = stepped(cfg, params, {"cmd_jitter_ms": 15.0, "seed": 1.0})
+    _, p1, s1, _ = stepped(cfg, params, {"cmd_jitter_ms": 15.0, "seed": 1.0})
     _, q1, _, _ = stepped(cfg, params, {"cmd_jitter_ms": 15.0, "seed": 1.0})
     _, p2, _, _ = stepped(cfg, params, {"cmd_jitter_ms": 15.0, "seed": 2.0})
     assert p1._arrived == q1._arrived
     assert p1._arrived != p2._arrived
+    # never reordered: the station's alive-counter check saw every frame in order, none lost
+    c = s1.matrix.counters if s1.matrix is not None else None
+    assert c is not None
+    assert (c.stale_counter, c.wrong_sequence, c.counter_jumps) == (0, 0, 0)
+    in_flight = sum(len(link.queue) for link in p1.comm.can.values())
+    assert c.rx_ok == 2 * p1._counter - in_flight
 
 
 def test_all_can_frames_lost_leave_the_tcu_on_its_start_command(bench: tuple[Any, Any]) -> None:
