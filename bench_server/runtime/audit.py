@@ -189,8 +189,15 @@ def pair_intervals(
     return out
 
 
-def release_to_apply(rows: Sequence[dict[str, Any]], mv: Sequence[str | None]) -> list[float]:
-    """Ms from each falling pressure command to the next rise of another element's one."""
+def release_to_apply(
+    rows: Sequence[dict[str, Any]], mv: Sequence[str | None], first: str = "down"
+) -> list[float]:
+    """Ms from each falling pressure command to the next rise of another element's one.
+
+    ``first = "up"``: from each rise to the next fall of another element's (the paper's τ:
+    the on-coming element applied, the off-going one released after the sleep).
+    """
+    second = "up" if first == "down" else "down"
 
     def pressure(i: int, edge: str) -> str | None:
         r = rows[i]
@@ -198,11 +205,11 @@ def release_to_apply(rows: Sequence[dict[str, Any]], mv: Sequence[str | None]) -
         ok = mv[i] == edge and isinstance(name, str) and name.startswith(_PRESSURE)
         return name if ok else None
 
-    rises = [(rows[i]["t_s"], i, n) for i in range(len(rows)) if (n := pressure(i, "up"))]
+    rises = [(rows[i]["t_s"], i, n) for i in range(len(rows)) if (n := pressure(i, second))]
     times = [t for t, _, _ in rises]
     out = []
     for i in range(len(rows)):
-        el = pressure(i, "down")
+        el = pressure(i, first)
         if el is None:
             continue
         t = rows[i]["t_s"]
@@ -268,7 +275,10 @@ def audit(rows: Sequence[dict[str, Any]], pairs: dict[str, tuple[Pattern, Patter
     periods = [_ms(b - a) for a, b in itertools.pairwise(beats)]
     p50 = stats_ms(periods, ("p50",))["p50"]
     jitter = [round(abs(p - p50), 6) for p in periods] if p50 is not None else []
-    intervals = {"release_to_apply": release_to_apply(rows, mv)}
+    intervals = {
+        "release_to_apply": release_to_apply(rows, mv),
+        "apply_to_release": release_to_apply(rows, mv, first="up"),
+    }
     for name, (a, b) in pairs.items():
         intervals[name] = pair_intervals(rows, a, b, mv)
     react = reactions(rows)

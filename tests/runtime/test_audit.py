@@ -68,6 +68,20 @@ def test_release_to_apply_pairs_a_fall_with_the_next_rise_of_another_element() -
     assert pair["interval_ms"] == {"p50": 125.0, "p99": 247.5, "min": 0.0, "max": 250.0}
 
 
+def test_apply_to_release_is_the_paper_s_tau() -> None:
+    """C2 (B08) applied, the automation sleeps tau, C1 (K81) released."""
+    rows = [
+        can(0, "pressure_bar.K81", 12.0),
+        can(0, "pressure_bar.B08", 0.0),
+        can(1000, "pressure_bar.B08", 12.0),  # on-coming applied ...
+        can(1251, "pressure_bar.K81", 0.0),  # ... off-going released 251 ms later
+    ]
+    pairs = audit(rows, {}).report["pairs"]
+    assert pairs["apply_to_release"]["interval_ms"]["p50"] == 251.0
+    assert pairs["apply_to_release"]["count"] == 1
+    assert pairs["release_to_apply"]["count"] == 0
+
+
 def test_release_to_apply_takes_writes_too() -> None:
     rows = [
         w(0, "pressure_bar.K81", 10.0, "control"),
