@@ -12,8 +12,9 @@ length, so that each measurement has its own reference from the same run:
   (50 ms) over ``--requests`` requests (>= 2000);
 * ``can.drop``: 10 % of the 10 ms ``TCU_Speeds`` frames dropped; the share the tester counts
   from the gaps of their 4-bit alive counter;
-* ``can.delay``: ``TCU_Speeds`` delayed by 3 ms; the shift of the frames' arrival phase in
-  their 10 ms period (median) against the unimpaired phase;
+* ``can.delay``: ``TCU_Speeds`` delayed by 3 ms; each frame's arrival at the tester relative
+  to its due time (the arrival of ``TCU_Pressures_A``, sent in the same cycles), median,
+  against the same in the unimpaired phases;
 * ``uds.delay``: UDS responses delayed by 20 ms; p50 of TesterPresent's response time against
   the unimpaired p50;
 * ``overruns``: the cycle's overruns during the impaired and the unimpaired phases (from the
@@ -38,7 +39,7 @@ from bench_server.benchmarks.common import control as request
 from bench_server.benchmarks.common import free_port
 
 SPEEDS_ID = 0x181  # TCU_Speeds, 10 ms, alive counter in bits 52..55
-PERIOD_S = 0.010
+REF_ID = 0x182  # TCU_Pressures_A, 10 ms, sent in the same cycles: the frames' due time
 
 
 class _Phases:
@@ -92,31 +93,44 @@ def _modbus_timeouts(client: Any, n: int) -> int:
 
 
 def _speeds(bus: can.BusABC, seconds: float) -> tuple[list[int], list[float]]:
-    """Alive counters and tester arrival times of TCU_Speeds for ``seconds``."""
+    """Return TCU_Speeds' alive counters for ``seconds`` and their arrivals after due (ms).
+
+    The due time is the arrival of TCU_Pressures_A, sent in the same cycles.
+    """
     while bus.recv(0.0) is not None:  # what queued before this phase
         pass
     alive: list[int] = []
-    stamps: list[float] = []
+    arrivals: list[tuple[int, float]] = []
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
         r = bus.recv(0.05)
-        if r is not None and r.arbitration_id == SPEEDS_ID:
-            stamps.append(time.time())
-            alive.append(r.data[6] >> 4)
-    return alive, stamps
+        if r is not None and r.arbitration_id in (SPEEDS_ID, REF_ID):
+            arrivals.append((r.arbitration_id, time.perf_counter()))
+            if r.arbitration_id == SPEEDS_ID:
+                alive.append(r.data[6] >> 4)
+    return alive, _relative(arrivals)
+
+
+def _relative(arrivals: list[tuple[int, float]]) -> list[float]:
+    """Return each TCU_Speeds arrival minus the last TCU_Pressures_A arrival before it (ms).
+
+    Folded into +-5 ms (one period), so a frame delayed past its cycle's reference counts.
+    """
+    out = []
+    ref: float | None = None
+    for fid, t in arrivals:
+        if fid == REF_ID:
+            ref = t
+        elif ref is not None:
+            d = ((t - ref) * 1e3 + 5.0) % 10.0 - 5.0
+            out.append(d)
+    return out
 
 
 def _lost_share(alive: list[int]) -> float:
     """Frames lost / frames sent, from the alive counter's steps."""
     lost = sum((b - a - 1) % 16 for a, b in itertools.pairwise(alive))
     return lost / (lost + len(alive)) if alive else math.nan
-
-
-def _phase_ms(stamps: list[float], ref: float) -> float:
-    """Median arrival phase in the 10 ms period, in ms, centred on ``ref`` (+-5 ms)."""
-    ph = ((np.asarray(stamps) - ref) % PERIOD_S) * 1e3
-    ph = np.where(ph >= 5.0, ph - 10.0, ph)
-    return float(np.median(ph))
 
 
 def _uds(bus: can.BusABC, n: int) -> list[float]:
@@ -194,12 +208,11 @@ def run(requests: int = 2000, can_s: float = 8.0, uds_requests: int = 100) -> di
                       "delay_ms": 3.0}  # fmt: skip
             _, stamps1 = ph.run("impaired", cdelay, lambda: _speeds(bus, can_s / 2))
             _, stamps2 = ph.run("unimpaired", None, lambda: _speeds(bus, can_s / 2))
-            ref = stamps0[0]
-            p0 = _phase_ms(stamps0 + stamps2, ref)
+            p0 = float(np.median(stamps0 + stamps2))
+            p1 = float(np.median(stamps1))
             out["can.delay"] = {
-                "set_ms": 3.0, "unimpaired_phase_ms": p0,
-                "impaired_phase_ms": _phase_ms(stamps1, ref),
-                "measured_shift_ms": _phase_ms(stamps1, ref) - p0, "frames": len(stamps1),
+                "set_ms": 3.0, "unimpaired_after_due_ms": p0, "impaired_after_due_ms": p1,
+                "measured_shift_ms": p1 - p0, "frames": len(stamps1),
             }  # fmt: skip
             u0 = ph.run("unimpaired", None, lambda: _uds(bus, uds_requests))
             udelay = {"endpoint": "uds", "kind": "delay", "delay_ms": 20.0}

@@ -124,14 +124,18 @@ class FaultsKind(Endpoint):
                 task.add_done_callback(self._tasks.discard)
             self._pending.clear()
         self.until_ns = self._until()
-        for p in self.proxies.values():
-            p.release(self.until_ns)
+        if self.proxies:
+            # TCP: what a client sees is the time of writing, so round to the cycle nearest
+            # to the due time by the clock now (a late wake-up does not delay by a period)
+            now = time.monotonic_ns() + self._half_ns
+            for p in self.proxies.values():
+                p.release(now)
 
     def _until(self) -> int:
-        """Release what is due by this cycle's deadline plus half a period (monotonic ns).
+        """Release CAN frames due by this cycle's deadline plus half a period (monotonic ns).
 
-        The deadline, not the time of waking: a cycle that wakes late releases what the
-        nominal grid makes due, so a delay is not shortened by the wake latency.
+        The deadline, not the time of waking: frames go on the cycle grid, so a delayed frame
+        goes a whole number of cycles later, whatever the wake latency of either cycle.
         """
         now = time.monotonic_ns()
         due = self._ctx.due()  # the next deadline, wall clock
