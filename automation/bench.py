@@ -4,6 +4,17 @@ Threads, as a plant's automation would run them: a heartbeat writer for the PLC 
 (every 100 ms), a cyclic sender of the EOL command frames (every 10 ms, alive counter and
 CRC-8/SAE-J1850 over data + id as the DBC says), and python-can's notifier decoding the TCU's
 status frames.
+
+Retries, as a real automation makes them, each one counted in :class:`Comms`:
+
+* Modbus/TCP: a request whose connection broke (or that got no answer within the timeout)
+  is sent again on a new connection, up to ``[modbus] attempts`` tries, with a doubling
+  backoff from ``backoff_s``. Every request of the automation is a read or an absolute write
+  (a coil, a set point, the heartbeat's counter), so sending it twice changes nothing.
+* UDS: a request whose response did not come (udsoncan's ``TimeoutException``: P2, P2* or
+  the overall request timeout) is sent again up to ``[uds] retries`` times, but only if it is
+  idempotent (:class:`Uds`); a routine start, security access, IO control, a write or a reset
+  is never sent blindly twice.
 """
 
 from __future__ import annotations
@@ -13,7 +24,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import can
 import cantools
@@ -21,13 +32,18 @@ import isotp
 import udsoncan
 from crccheck.crc import Crc8SaeJ1850  # type: ignore[import-untyped]
 from pymodbus.client import ModbusTcpClient
+from pymodbus.exceptions import ConnectionException, ModbusIOException
 from udsoncan.client import Client
 from udsoncan.connections import PythonIsoTpConnection
+from udsoncan.exceptions import TimeoutException
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator
+    from collections.abc import Callable, Iterator
+    from types import TracebackType
 
     from automation.plan import Plan
+
+T = TypeVar("T")
 
 
 class BenchError(RuntimeError):
@@ -37,6 +53,34 @@ class BenchError(RuntimeError):
 def crc8(data: bytes, frame_id: int) -> int:
     """CRC-8/SAE-J1850 over the frame with its checksum zeroed and the id (2 bytes, BE)."""
     return int(Crc8SaeJ1850.calc(data + (frame_id & 0xFFFF).to_bytes(2, "big")))
+
+
+COMMS_FIELDS = ("modbus_reconnects", "modbus_retries", "uds_timeouts", "uds_retries")
+
+
+class Comms:
+    """Counters of the communication's recoveries over a run (thread-safe).
+
+    * ``modbus_reconnects``: Modbus/TCP connections opened again after one was lost;
+    * ``modbus_retries``: Modbus requests sent again (after a lost connection or no answer);
+    * ``uds_timeouts``: UDS requests whose response did not come in time (each attempt);
+    * ``uds_retries``: UDS requests sent again after such a timeout.
+    """
+
+    def __init__(self) -> None:
+        """All counters at zero."""
+        self._lock = threading.Lock()
+        self._n = dict.fromkeys(COMMS_FIELDS, 0)
+
+    def count(self, name: str) -> None:
+        """Add one to a counter."""
+        with self._lock:
+            self._n[name] += 1
+
+    def snapshot(self) -> dict[str, int]:
+        """Return the counters now."""
+        with self._lock:
+            return dict(self._n)
 
 
 @dataclass
@@ -61,12 +105,15 @@ class Plc:
         "reset": 5,
     }  # fmt: skip
 
-    def __init__(self, plan: Plan) -> None:
+    def __init__(self, plan: Plan, comms: Comms | None = None) -> None:
         """Connect; start beating."""
         m = plan.modbus
         self.unit = m.unit_id
         self.elements = plan.elements
-        self.client = ModbusTcpClient(m.host, port=m.port, timeout=2.0)
+        self.attempts, self.backoff_s = m.attempts, m.backoff_s
+        self.comms = comms or Comms()
+        # retries=0: pymodbus sends nothing again on its own; every retry is ours, counted
+        self.client = ModbusTcpClient(m.host, port=m.port, timeout=2.0, retries=0)
         if not self.client.connect():  # type: ignore[no-untyped-call]
             raise BenchError(f"no Modbus/TCP server at {m.host}:{m.port}")
         self._lock = threading.Lock()
@@ -76,8 +123,30 @@ class Plc:
         self._thread.start()
 
     def _call(self, fn: str, *args: Any, **kw: Any) -> Any:
-        with self._lock:
-            r = getattr(self.client, fn)(*args, device_id=self.unit, **kw)
+        """One request; on a lost connection or no answer: reconnect and send it again.
+
+        An exception response (the server answered, and said no) is not retried.
+        """
+        with self._lock:  # the heartbeat waits while the main thread recovers, and vice versa
+            last: Exception | None = None
+            for attempt in range(self.attempts):
+                if attempt:
+                    time.sleep(self.backoff_s * 2 ** (attempt - 1))
+                if not self.client.connected:
+                    if not self.client.connect():  # type: ignore[no-untyped-call]
+                        last = BenchError("cannot reconnect")
+                        continue
+                    self.comms.count("modbus_reconnects")
+                if attempt:
+                    self.comms.count("modbus_retries")
+                try:
+                    r = getattr(self.client, fn)(*args, device_id=self.unit, **kw)
+                    break
+                except (ConnectionException, ModbusIOException, OSError) as err:
+                    self.client.close()  # type: ignore[no-untyped-call]
+                    last = err  # (a late answer must not be taken for the next request's)
+            else:
+                raise BenchError(f"Modbus {fn}{args}: no answer in {self.attempts} tries: {last}")
         if r.isError():
             raise BenchError(f"Modbus {fn}{args}: {r}")
         return r
@@ -87,8 +156,8 @@ class Plc:
             self._beat = (self._beat + 1) & 0xFFFF
             try:
                 self._call("write_register", 0, self._beat)
-            except Exception:
-                return
+            except Exception:  # noqa: S112 -- tries again at the next beat
+                continue
 
     def set(self, coil: str, on: bool) -> None:
         """Write one command coil."""
@@ -153,10 +222,11 @@ class Tcu:
     #: the status signal that says the TCU's command timed out (its safe state: zero pressure)
     TIMEOUT_SIGNAL = "TCU_Pressures_B.CmdTimeout"
 
-    def __init__(self, plan: Plan) -> None:
+    def __init__(self, plan: Plan, comms: Comms | None = None) -> None:
         """Open the bus, load the DBC, start the cyclic command frames."""
         c = plan.can
         self.plan = plan
+        self.comms = comms or Comms()
         db = cantools.database.load_file(str(Path(plan.dbc_file)))
         if not isinstance(db, cantools.database.can.Database):
             raise BenchError(f"{plan.dbc_file} is not a CAN database")
@@ -180,6 +250,11 @@ class Tcu:
         self._stop = threading.Event()
         self._counter = 0
         self.sent = 0
+        #: the command's generation (+1 per :meth:`command`), and when each generation's first
+        #: frames went out (monotonic, after ``bus.send`` returned): a timed procedure's clock
+        self._generation = 0
+        self._sent_at: dict[int, float] = {}
+        self._sent_cond = threading.Condition(self._lock)
         self._thread = threading.Thread(target=self._send_loop, name="eol-cmd", daemon=True)
         self._thread.start()
 
@@ -200,19 +275,35 @@ class Tcu:
         if f"{name}.CmdTimeout" == self.TIMEOUT_SIGNAL and sig.get("CmdTimeout"):
             self.timeouts_reported += 1
 
-    def command(self, pressures: dict[str, float]) -> None:
-        """Set the pressure commands (bar) the cyclic frames carry from now on."""
+    def command(self, pressures: dict[str, float]) -> int:
+        """Set the pressure commands (bar) the cyclic frames carry from now on.
+
+        Return the command's generation, for :meth:`sent_at`.
+        """
         with self._lock:
             self.pressures = {e: float(pressures.get(e, 0.0)) for e in self.plan.elements}
+            self._generation += 1
+            return self._generation
+
+    def sent_at(self, generation: int, timeout_s: float = 1.0) -> float:
+        """Wait until a command generation's first frames are sent; return when (monotonic).
+
+        :raises BenchError: not sent within ``timeout_s`` (the bus refuses frames).
+        """
+        with self._sent_cond:
+            if not self._sent_cond.wait_for(lambda: generation in self._sent_at, timeout_s):
+                raise BenchError(f"command {generation} not sent within {timeout_s} s")
+            return self._sent_at[generation]
 
     def gear(self, gear: str, bar: float) -> None:
         """Command a gear's elements at ``bar``, all others released."""
         els = self.plan.gears[gear]
         self.command({e: bar for e in els})
 
-    def _frames(self) -> list[can.Message]:
+    def _frames(self) -> tuple[int, list[can.Message]]:
         c = self.plan.can
         with self._lock:
+            generation = self._generation
             signals: dict[str, dict[str, float]] = {}
             for el, target in c.commands.items():
                 msg, sig = target.split(".")
@@ -235,24 +326,37 @@ class Tcu:
                 )
             )
         self._counter += 1
-        return out
+        return generation, out
 
     def _send_loop(self) -> None:
         period = self.plan.can.command_period_s
         nxt = time.monotonic()
         while not self._stop.is_set():
-            for msg in self._frames():
+            generation, frames = self._frames()
+            ok = 0
+            for msg in frames:
                 try:
                     self.bus.send(msg, timeout=0.1)
                     self.sent += 1
+                    ok += 1
                 except can.CanError:
                     pass  # the TCU's timeout will say so
+            if ok == len(frames):
+                self._stamp(generation, time.monotonic())
             nxt += period
             delay = nxt - time.monotonic()
             if delay < -period:  # fell far behind: resynchronise, do not burst
                 nxt = time.monotonic()
             elif delay > 0:
                 time.sleep(delay)
+
+    def _stamp(self, generation: int, t: float) -> None:
+        with self._sent_cond:
+            if generation not in self._sent_at:
+                self._sent_at[generation] = t
+                for old in [g for g in self._sent_at if g < generation - 64]:
+                    del self._sent_at[old]
+                self._sent_cond.notify_all()
 
     def signal(self, name: str, max_age_s: float = 0.5) -> float:
         """Return the latest value of ``Message.Signal`` (fresh within ``max_age_s``)."""
@@ -261,8 +365,8 @@ class Tcu:
             raise BenchError(f"no fresh {name} from the TCU")
         return self.values[name]
 
-    def uds(self) -> Client:
-        """Return a udsoncan client over can-isotp on this bus (a context manager)."""
+    def uds(self) -> Uds:
+        """Return a udsoncan client over can-isotp on this bus (a context manager), retrying."""
         u = self.plan.uds
         address = isotp.Address(
             isotp.AddressingMode.Normal_11bits, txid=u.request_id, rxid=u.response_id
@@ -272,8 +376,11 @@ class Tcu:
             params={"blocking_send": True, "stmin": 0, "blocksize": 8},
         )  # fmt: skip
         cfg = dict(udsoncan.configs.default_client_config)
+        # udsoncan waits min(request_timeout, p2) for the first answer, p2_star after a 0x78,
+        # and never longer than request_timeout in all; without server timing the plan's own
         cfg["p2_timeout"] = u.p2_timeout_s
         cfg["p2_star_timeout"] = u.p2_star_timeout_s
+        cfg["request_timeout"] = u.request_timeout_s
         cfg["use_server_timing"] = False
         mask = u.key_mask
 
@@ -282,7 +389,8 @@ class Tcu:
 
         cfg["security_algo"] = key
         cfg["input_output"] = {0x0201 + k: ">H" for k in range(len(self.plan.elements))}
-        return Client(PythonIsoTpConnection(stack), config=cfg)  # type: ignore[arg-type]
+        client = Client(PythonIsoTpConnection(stack), config=cfg)  # type: ignore[arg-type]
+        return Uds(client, u.retries, self.comms)
 
     def close(self) -> None:
         """Stop the command frames, the notifier and the bus."""
@@ -292,15 +400,86 @@ class Tcu:
         self.bus.shutdown()
 
 
+class Uds:
+    """A udsoncan client that sends an idempotent request again when its response is lost.
+
+    Retried after a ``TimeoutException`` (up to ``retries`` times, each counted): session
+    control (entering the session it is in is harmless; on this TCU it relocks, so the
+    procedures change session before they unlock), tester present, read data by identifier,
+    routine results (31 03). Never retried: routine start (31 01: a second start restarts a
+    shift or a park request), security access (a resent key may count as a wrong one), IO
+    control, write data, ECU reset, clear DTCs -- their timeout ends the procedure.
+    """
+
+    def __init__(self, client: Client, retries: int, comms: Comms) -> None:
+        """Wrap ``client``."""
+        self.client, self.retries, self.comms = client, retries, comms
+
+    def __enter__(self) -> Uds:
+        """Open the ISO-TP connection."""
+        self.client.__enter__()  # type: ignore[no-untyped-call]
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, err: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        """Close it."""
+        self.client.__exit__(kind, err, tb)  # type: ignore[no-untyped-call]
+
+    def _retried(self, call: Callable[[], T]) -> T:
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.comms.count("uds_retries")
+            try:
+                return call()
+            except TimeoutException:
+                self.comms.count("uds_timeouts")
+                if attempt == self.retries:
+                    raise
+        raise AssertionError("unreachable")
+
+    def _once(self, call: Callable[[], T]) -> T:
+        try:
+            return call()
+        except TimeoutException:
+            self.comms.count("uds_timeouts")
+            raise
+
+    def change_session(self, session: int) -> Any:
+        """10 xx (retried)."""
+        return self._retried(lambda: self.client.change_session(session))
+
+    def tester_present(self) -> Any:
+        """3E 00 (retried)."""
+        return self._retried(self.client.tester_present)
+
+    def read_data_by_identifier(self, did: int) -> Any:
+        """22 xxxx (retried)."""
+        return self._retried(lambda: self.client.read_data_by_identifier(did))
+
+    def get_routine_result(self, rid: int, data: bytes | None = None) -> Any:
+        """31 03 xxxx (retried)."""
+        return self._retried(lambda: self.client.get_routine_result(rid, data=data))
+
+    def unlock_security_access(self, level: int) -> Any:
+        """27 01 / 27 02 (not retried)."""
+        return self._once(lambda: self.client.unlock_security_access(level))
+
+    def start_routine(self, rid: int, data: bytes | None = None) -> Any:
+        """31 01 xxxx (not retried)."""
+        return self._once(lambda: self.client.start_routine(rid, data=data))
+
+
 class Bench:
     """Both sides of the bench, opened from a plan."""
 
     def __init__(self, plan: Plan) -> None:
         """Connect to the PLC and the TCU."""
         self.plan = plan
-        self.plc = Plc(plan)
+        self.comms = Comms()
+        self.plc = Plc(plan, self.comms)
         try:
-            self.tcu = Tcu(plan)
+            self.tcu = Tcu(plan, self.comms)
         except Exception:
             self.plc.close()
             raise

@@ -19,6 +19,12 @@ class Modbus(_M):
     host: str = "127.0.0.1"
     port: int = 5020
     unit_id: int = 1
+    #: tries per request: a lost connection is reopened and the request sent again (reads
+    #: and absolute writes only: every request of the automation is idempotent)
+    attempts: int = Field(3, ge=1)
+    #: wait before the first retry, doubled before each further one (s); the heartbeat waits
+    #: too, so ``backoff_s * (2**(attempts - 1) - 1)`` must stay well below the watchdog's 1 s
+    backoff_s: float = Field(0.05, ge=0.0)
 
 
 class Can(_M):
@@ -42,6 +48,11 @@ class Uds(_M):
     key_mask: int = 0x5A3C96E1
     p2_timeout_s: float = 2.0
     p2_star_timeout_s: float = 20.0
+    #: udsoncan's overall bound per request, 0x78 pendings included (its default, 5 s)
+    request_timeout_s: float = Field(5.0, gt=0.0)
+    #: retries of an idempotent request whose response did not come (P2 or P2* timeout);
+    #: non-idempotent requests are never retried (docs/automation.md)
+    retries: int = Field(2, ge=0)
 
 
 class Init(_M):
@@ -91,6 +102,34 @@ class OverlapUpshift(_M):
     max_tie_up_ms: float
     #: the on-coming element presses its discs at or above this (automation/strain.py)
     tie_up_contact_bar: float = Field(1.7, gt=0.0)
+
+
+class OverlapUpshiftTimed(_M):
+    """Overlapping upshift timed by the automation: pressures over CAN, tau by its own sleep.
+
+    A limit left out is the ``[overlap_upshift]`` one (the same verdicts as the routine's).
+    """
+
+    from_gear: str = "3"
+    to_gear: str = "4"
+    tau_ms: int = Field(250, ge=0, le=5000)
+    #: the from-gear's elements before the shift, and the on-coming one after synchronisation
+    hold_bar: float = Field(12.0, gt=0.0, le=16.0)
+    #: the on-coming element's pressure from the shift's start to synchronisation
+    shift_bar: float = Field(6.0, gt=0.0, le=16.0)
+    #: the on-coming element goes to ``hold_bar`` this long after synchronisation
+    adjust_delay_s: float = Field(0.1, ge=0.0)
+    #: synchronised: |w_in / w_out - R_to| within this fraction of R_to, after the release
+    sync_tolerance: float = Field(0.005, gt=0.0)
+    #: no synchronisation this long after the on-coming element's frame: a failed shift
+    timeout_s: float = Field(3.0, gt=0.0)
+    #: the realised tau (between the two frames' sending) within tau_ms +- this
+    tau_tolerance_ms: float = Field(20.0, gt=0.0)
+    sync_time_ms: tuple[float, float] | None = None
+    max_torque_dip_nm: float | None = None
+    max_torque_peak_nm: float | None = None
+    max_tie_up_ms: float | None = None
+    tie_up_contact_bar: float | None = Field(None, gt=0.0)
 
 
 class LoadReversal(_M):
@@ -170,6 +209,7 @@ class Plan(_M):
     ratio_check: RatioCheck
     plateau_check: PlateauCheck
     overlap_upshift: OverlapUpshift
+    overlap_upshift_timed: OverlapUpshiftTimed = OverlapUpshiftTimed()
     load_reversal: LoadReversal = LoadReversal()
     speed_sensors: SpeedSensors
     oil_check: OilCheck = OilCheck()
@@ -233,5 +273,6 @@ def load_plan(path: str | Path, **overrides: object) -> Plan:
 
 PROCEDURE_NAMES = (
     "init", "oil_check", "ratio_check", "pressure_check", "plateau_check", "overlap_upshift",
-    "load_reversal", "speed_sensors", "drag_test", "pump_check", "park_lock",
+    "overlap_upshift_timed", "load_reversal", "speed_sensors", "drag_test", "pump_check",
+    "park_lock",
 )  # fmt: skip

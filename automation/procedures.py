@@ -9,6 +9,9 @@
   release plateau levels against limits (paper 2.1).
 * ``overlap_upshift``: UDS routine 0x0201 with sleep time tau (paper 3): synchronisation time,
   output-torque strain and the off-going element's tie-up time (``automation.strain``).
+* ``overlap_upshift_timed``: the same shift timed by the automation (paper 3, as the paper's
+  automation did it): the element pressures in the CAN command frames, tau by its own sleep;
+  the same verdicts from the bench's signals, and the tau it realised on the bus.
 * ``load_reversal``: in a gear at reduced pressure, +T then -T on the input: R_T must hold
   (no element slips; paper 2.3).
 * ``speed_sensors``: the TCU's own speed signals (CAN) against the bench's (Modbus).
@@ -234,6 +237,95 @@ def overlap_upshift(b: Bench) -> list[Step]:
     ]  # fmt: skip
 
 
+def overlap_upshift_timed(b: Bench) -> list[Step]:
+    """The overlapping upshift with the automation's own timing (paper 3, Fig. 13).
+
+    The from-gear at ``hold_bar``; t0: the on-coming C2 at ``shift_bar`` (the off-going C1
+    still at ``hold_bar``); sleep tau (a monotonic deadline from t0's command); C1 to 0; once
+    w_in / w_out (Modbus) is within ``sync_tolerance`` of R_to, ``adjust_delay_s`` later C2 to
+    ``hold_bar``. The pressures go out in the cyclic EOL_Cmd frames, so the frame grid, the
+    threads and the OS enter the tau the TCU sees: the step ``realised tau`` is the time
+    between the first frames with C2's and with C1's new command being sent (monotonic, as
+    the automation's sender saw ``bus.send`` return).  Synchronisation time from C2's frame.
+    """
+    c, r = b.plan.overlap_upshift_timed, b.plan.overlap_upshift
+    sync_limits = c.sync_time_ms or r.sync_time_ms
+    dip = r.max_torque_dip_nm if c.max_torque_dip_nm is None else c.max_torque_dip_nm
+    peak = r.max_torque_peak_nm if c.max_torque_peak_nm is None else c.max_torque_peak_nm
+    tie_limit = r.max_tie_up_ms if c.max_tie_up_ms is None else c.max_tie_up_ms
+    contact = c.tie_up_contact_bar or r.tie_up_contact_bar
+    frm, to = set(b.plan.gears[c.from_gear]), set(b.plan.gears[c.to_gear])
+    if len(frm - to) != 1 or len(to - frm) != 1:
+        raise BenchError(f"{c.from_gear}->{c.to_gear} is not a single-swap shift")
+    ((off,), (on,)) = (frm - to, to - frm)
+    r_to = b.plan.ratios[c.to_gear]
+    b.tcu.gear(c.from_gear, c.hold_bar)
+    oil = _conditioned(b, "oil temperature before the shift")
+    b.wait(1.0)
+    before = b.plc.actuals().t_out_nm
+    torques: list[float] = []
+    tie = TieUp(b.plan.ratios[c.from_gear], contact)
+    released = threading.Event()
+    synced: list[float] = []  # the first synchronised sample's time
+    done = threading.Event()
+
+    def watch() -> None:  # as overlap_upshift's, and the synchronisation from the speeds
+        while not done.is_set():
+            try:
+                a = b.plc.actuals()
+            except BenchError:
+                return
+            t = time.monotonic()
+            torques.append(a.t_out_nm)
+            tie.add(t, a.w_in_rad_s, a.w_out_rad_s, a.pressures_bar[on])
+            if (
+                not synced
+                and released.is_set()
+                and abs(a.w_out_rad_s) > 1.0
+                and abs(a.w_in_rad_s / a.w_out_rad_s - r_to) <= c.sync_tolerance * abs(r_to)
+            ):
+                synced.append(t)
+            time.sleep(0.001)
+
+    hold = dict.fromkeys(frm, c.hold_bar)
+    watcher = threading.Thread(target=watch, name="strain", daemon=True)
+    watcher.start()
+    try:
+        t0 = time.monotonic()
+        g_apply = b.tcu.command(hold | {on: c.shift_bar})  # II: activate C2
+        deadline = t0 + c.tau_ms / 1000.0
+        while (left := deadline - time.monotonic()) > 0:  # III: sleep tau
+            time.sleep(left)
+        slept = time.monotonic() - t0
+        g_release = b.tcu.command(hold | {on: c.shift_bar, off: 0.0})  # IV: deactivate C1
+        released.set()
+        t_apply, t_release = b.tcu.sent_at(g_apply), b.tcu.sent_at(g_release)
+        _wait_for(lambda: bool(synced), max(0.0, t_apply + c.timeout_s - time.monotonic()))
+        if synced:  # V: C2 to the hold pressure, adjust_delay_s after synchronisation
+            b.wait(max(0.0, synced[0] + c.adjust_delay_s - time.monotonic()))
+    finally:
+        done.set()
+        watcher.join(2.0)
+        b.tcu.gear(c.to_gear, c.hold_bar)
+    b.wait(0.5)
+    tau = (t_release - t_apply) * 1e3
+    sync_ms = (synced[0] - t_apply) * 1e3 if synced else None
+    return [
+        oil,
+        Step(f"{c.from_gear}->{c.to_gear} tau {c.tau_ms} ms (automation-timed) synchronised",
+             float(bool(synced)), 1.0, 1.0),
+        Step("synchronisation time", sync_ms, *sync_limits, "ms"),
+        Step("output torque dip", before - min(torques) if torques else None, None, dip, "N*m"),
+        Step("output torque peak", max(torques) - before if torques else None, None, peak,
+             "N*m"),
+        Step("off-going tie-up time", tie.ms if torques else None, None, tie_limit, "ms"),
+        # the tau the TCU got: between the two frames' sending, not the sleep
+        Step("realised tau", tau, c.tau_ms - c.tau_tolerance_ms, c.tau_ms + c.tau_tolerance_ms,
+             "ms", f"{on} frame -> {off} frame sent (monotonic); the sleep took "
+             f"{slept * 1e3:.3f} ms"),
+    ]  # fmt: skip
+
+
 def load_reversal(b: Bench) -> list[Step]:
     """+T then -T on the input in a gear at reduced pressure: the ratio must hold."""
     c = b.plan.load_reversal
@@ -389,11 +481,12 @@ def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
     gear_pass: tuple[list[Step], list[Step]] | None = None
     table: dict[str, Callable[[Bench], list[Step]]] = {
         "init": init, "plateau_check": plateau_check, "overlap_upshift": overlap_upshift,
-        "load_reversal": load_reversal, "speed_sensors": speed_sensors, "oil_check": oil_check,
+        "overlap_upshift_timed": overlap_upshift_timed, "load_reversal": load_reversal, "speed_sensors": speed_sensors, "oil_check": oil_check,
         "drag_test": drag_test, "pump_check": pump_check, "park_lock": park_lock,
     }  # fmt: skip
     for name in names:
         t0 = time.monotonic()
+        before = b.comms.snapshot()
         proc = Procedure(name)
         try:
             if name in ("ratio_check", "pressure_check"):
@@ -405,5 +498,6 @@ def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
         except Exception as err:
             proc.error = f"{type(err).__name__}: {err}"
         proc.duration_s = time.monotonic() - t0
+        proc.comms = {k: v - before[k] for k, v in b.comms.snapshot().items()}
         out.append(proc)
     return out

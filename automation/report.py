@@ -1,4 +1,11 @@
-"""Verdicts: steps and procedures, as JSON and as JUnit XML."""
+"""Verdicts: steps and procedures, as JSON and as JUnit XML.
+
+Each procedure also carries the communication's recoveries while it ran (``comms``: Modbus
+reconnects and retries, UDS timeouts and retries; :class:`automation.bench.Comms`), in JSON
+per procedure and summed for the run, in JUnit as the suite's properties. A heartbeat retry
+counts for the procedure running at the time. They are no verdict: a run that needed a
+retry and then measured its values passes.
+"""
 
 from __future__ import annotations
 
@@ -40,6 +47,8 @@ class Procedure:
     steps: list[Step] = field(default_factory=list)
     error: str | None = None
     duration_s: float = 0.0
+    #: counter -> recoveries while the procedure ran (``automation.bench.COMMS_FIELDS``)
+    comms: dict[str, int] = field(default_factory=dict)
 
     @property
     def passed(self) -> bool:
@@ -49,14 +58,20 @@ class Procedure:
 
 def as_dict(results: list[Procedure]) -> dict[str, object]:
     """Return the results as one JSON-able object."""
+    total: dict[str, int] = {}
+    for p in results:
+        for k, v in p.comms.items():
+            total[k] = total.get(k, 0) + v
     return {
         "passed": all(p.passed for p in results),
+        "comms": total,
         "procedures": [
             {
                 "name": p.name,
                 "passed": p.passed,
                 "error": p.error,
                 "duration_s": round(p.duration_s, 3),
+                "comms": dict(p.comms),
                 "steps": [{**asdict(s), "passed": s.passed} for s in p.steps],
             }
             for p in results
@@ -78,6 +93,10 @@ def write_junit(results: list[Procedure], path: Path, suite: str = "eol") -> Non
             root, "testsuite", name=p.name, tests=str(max(1, len(p.steps))),
             failures=str(fails), time=f"{p.duration_s:.3f}",
         )  # fmt: skip
+        if p.comms:
+            props = ET.SubElement(ts, "properties")
+            for k, v in p.comms.items():
+                ET.SubElement(props, "property", name=k, value=str(v))
         if p.error is not None:
             case = ET.SubElement(ts, "testcase", classname=p.name, name="procedure")
             ET.SubElement(case, "error", message=p.error)
