@@ -1,0 +1,78 @@
+"""The automation-timed overlap upshift against ``bench-server run``, over the protocols only.
+
+``overlap_upshift_timed`` commands the pressures in the EOL_Cmd frames and sleeps tau itself
+(docs/automation.md). At the plan's tau (250 ms) the good unit passes every step, and the
+realised tau -- between the two command frames' sending -- is the plan's within its
+tolerance; at 400 ms the off-going element is torn loose under load (the paper's strain) and
+the shift fails on its tie-up time alone, as the routine's does.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from typing import TYPE_CHECKING, Any
+
+import pytest
+
+from automation.matrix import Server
+from tests.automation.test_eol_smoke import PLAN, ROOT
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+    from pathlib import Path
+
+STEPS = [
+    "oil temperature before the shift", "3->4 tau {tau} ms (automation-timed) synchronised",
+    "synchronisation time", "output torque dip", "output torque peak", "off-going tie-up time",
+    "realised tau",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    s = Server(tmp_path_factory.mktemp("timed"))
+    yield s
+    s.stop()
+
+
+def run(server: Server, tmp: Path, tau: int) -> dict[str, Any]:
+    plan = tmp / f"tau{tau}.toml"
+    plan.write_text(
+        f'extends = "{PLAN}"\ndbc_file = "{ROOT / "configs" / "tcu_eol.dbc"}"\n'
+        'procedures = ["init", "overlap_upshift_timed"]\n'
+        f"[overlap_upshift_timed]\ntau_ms = {tau}\n"
+    )
+    out = tmp / f"tau{tau}.json"
+    p = subprocess.run(
+        [sys.executable, "-m", "automation", "run", str(plan), "--modbus-port",
+         str(server.modbus_port), "--can-port", str(server.can_port), "--json", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.exists(), p.stdout + p.stderr
+    init, shift = json.loads(out.read_text())["procedures"]
+    assert init["passed"], init
+    assert shift["error"] is None, shift
+    assert [s["name"] for s in shift["steps"]] == [n.format(tau=tau) for n in STEPS]
+    return {s["name"]: s for s in shift["steps"]} | {"passed": shift["passed"]}
+
+
+def test_the_plans_tau_passes_with_the_tau_it_realised(server: Server, tmp_path: Path) -> None:
+    steps = run(server, tmp_path, 250)
+    assert steps["passed"] is True
+    tau = steps["realised tau"]
+    assert (tau["low"], tau["high"], tau["unit"]) == (230.0, 270.0, "ms")
+    assert tau["message"].startswith("K27 frame -> K81 frame sent (monotonic); the sleep took ")
+    # the routine's limits, taken over where the plan gives none
+    assert steps["synchronisation time"]["low"] == 100.0
+    assert steps["synchronisation time"]["high"] == 700.0
+    assert steps["off-going tie-up time"]["high"] == 8.0
+    assert steps["off-going tie-up time"]["value"] == 0.0  # no tie-up at 250 ms
+
+
+def test_a_long_tau_fails_on_the_tie_up_alone(server: Server, tmp_path: Path) -> None:
+    steps = run(server, tmp_path, 400)
+    assert steps.pop("passed") is False
+    assert {n for n, s in steps.items() if not s["passed"]} == {"off-going tie-up time"}
+    assert steps["off-going tie-up time"]["value"] > 8.0
