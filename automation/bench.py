@@ -156,7 +156,7 @@ class Plc:
             self._beat = (self._beat + 1) & 0xFFFF
             try:
                 self._call("write_register", 0, self._beat)
-            except Exception:  # noqa: S112 -- tries again at the next beat
+            except Exception:  # tries again at the next beat
                 continue
 
     def set(self, coil: str, on: bool) -> None:

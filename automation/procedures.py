@@ -238,7 +238,7 @@ def overlap_upshift(b: Bench) -> list[Step]:
 
 
 def overlap_upshift_timed(b: Bench) -> list[Step]:
-    """The overlapping upshift with the automation's own timing (paper 3, Fig. 13).
+    """Run the overlapping upshift with the automation's own timing (paper 3, Fig. 13).
 
     The from-gear at ``hold_bar``; t0: the on-coming C2 at ``shift_bar`` (the off-going C1
     still at ``hold_bar``); sleep tau (a monotonic deadline from t0's command); C1 to 0; once
@@ -481,7 +481,8 @@ def run(b: Bench, names: tuple[str, ...]) -> list[Procedure]:
     gear_pass: tuple[list[Step], list[Step]] | None = None
     table: dict[str, Callable[[Bench], list[Step]]] = {
         "init": init, "plateau_check": plateau_check, "overlap_upshift": overlap_upshift,
-        "overlap_upshift_timed": overlap_upshift_timed, "load_reversal": load_reversal, "speed_sensors": speed_sensors, "oil_check": oil_check,
+        "overlap_upshift_timed": overlap_upshift_timed, "load_reversal": load_reversal,
+        "speed_sensors": speed_sensors, "oil_check": oil_check,
         "drag_test": drag_test, "pump_check": pump_check, "park_lock": park_lock,
     }  # fmt: skip
     for name in names:

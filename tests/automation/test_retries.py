@@ -70,9 +70,7 @@ def test_a_lost_connection_and_a_lost_response_are_retried_once_and_reported(
     try:
         modbus.arm(Rule("up", lambda m: m[7] == FC16 and m[8:10] == OUTPUT_SPEED_SET, "close"))
         can.arm(Rule("down", lambda m: socketcand_id(m) == 0x7E9, "drop"))
-        code, res, junit = automation(
-            tmp_path, modbus.port, can.port, ["init", "overlap_upshift"]
-        )
+        code, res, junit = automation(tmp_path, modbus.port, can.port, ["init", "overlap_upshift"])
     finally:
         modbus.close()
         can.close()

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Literal
 if TYPE_CHECKING:
     from collections.abc import Callable
 
+
 def modbus_frames(buf: bytes) -> tuple[list[bytes], bytes]:
     """Modbus/TCP ADUs: the MBAP header's length field (bytes 4-5) counts from byte 6."""
     out = []
