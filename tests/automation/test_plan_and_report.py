@@ -63,3 +63,27 @@ def test_verdicts_in_json_and_junit(tmp_path: Path) -> None:
     assert fail is not None
     assert "9.0 bar not in [11.5, 12.5]" in (fail.get("message") or "")
     assert suites["plateau_check"].find("testcase/error") is not None
+
+
+def test_the_timed_plan_takes_the_routines_limits_where_it_gives_none() -> None:
+    plan = load_plan(PLAN.parent / "timed.toml")
+    assert plan.procedures == ("init", "oil_check", "overlap_upshift_timed", "overlap_upshift")
+    t = plan.overlap_upshift_timed
+    assert (t.from_gear, t.to_gear, t.tau_ms, t.hold_bar, t.shift_bar) == ("3", "4", 250, 12.0, 6.0)
+    assert (t.sync_time_ms, t.max_torque_dip_nm, t.max_tie_up_ms) == (None, None, None)
+    assert plan.overlap_upshift.sync_time_ms == (100.0, 700.0)  # what the procedure then uses
+
+
+def test_comms_counts_in_json_and_junit(tmp_path: Path) -> None:
+    counts = {"modbus_reconnects": 2, "modbus_retries": 3, "uds_timeouts": 1, "uds_retries": 0}
+    a = Procedure("init", [Step("mode running", 3.0, 3.0, 3.0)], comms=counts)
+    b = Procedure("oil_check", [Step("oil", 80.0, 77.0, 83.0)], comms=dict.fromkeys(counts, 1))
+    res = as_dict([a, b])
+    assert res["passed"] is True  # a retry is no verdict
+    assert res["comms"] == {"modbus_reconnects": 3, "modbus_retries": 4, "uds_timeouts": 2,
+                            "uds_retries": 1}  # fmt: skip
+    path = tmp_path / "r.xml"
+    write_junit([a, b], path)
+    init = next(s for s in ET.parse(path).getroot() if s.get("name") == "init")
+    props = {p.get("name"): p.get("value") for p in init.iterfind("properties/property")}
+    assert props == {k: str(v) for k, v in counts.items()}
