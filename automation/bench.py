@@ -409,6 +409,8 @@ class Uds:
     routine results (31 03). Never retried: routine start (31 01: a second start restarts a
     shift or a park request), security access (a resent key may count as a wrong one), IO
     control, write data, ECU reset, clear DTCs -- their timeout ends the procedure.
+    udsoncan empties the receive queue before each request, so a late answer to the lost
+    attempt that comes before the retry is dropped; one that comes after it is the same answer.
     """
 
     def __init__(self, client: Client, retries: int, comms: Comms) -> None:
