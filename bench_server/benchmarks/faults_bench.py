@@ -7,14 +7,17 @@ single frames) in this process.  Every impairment is injected over the control s
 length, so that each measurement has its own reference from the same run:
 
 * ``modbus.delay``: the answers (``to_client``) delayed by 5 ms +- 2 ms uniform; p50 of the
-  request latency against the unimpaired p50;
+  request latency (reads polled at 100 Hz) against the unimpaired p50;
 * ``modbus.loss``: 5 % of the requests (``to_bench``) lost; the share of requests that time out
   (50 ms) over ``--requests`` requests (>= 2000);
 * ``can.drop``: 10 % of the 10 ms ``TCU_Speeds`` frames dropped; the share the tester counts
   from the gaps of their 4-bit alive counter;
-* ``can.delay``: ``TCU_Speeds`` delayed by 3 ms; each frame's arrival at the tester relative
-  to its due time (the arrival of ``TCU_Pressures_A``, sent in the same cycles), median,
-  against the same in the unimpaired phases;
+* ``can.delay``: ``TCU_Speeds`` delayed by 3 ms; each frame's arrival relative to its due
+  time, median, against the same in the unimpaired phases.  Arrival is the bus time stamp
+  the tester receives with the frame (socketcand sends it, as a CAN interface stamps frames
+  in hardware); the due time is the arrival of ``TCU_Pressures_A``, sent in the same cycles.
+  The tester's own ``recv`` times would also show when the server's event loop got round to
+  forwarding: after a cycle's work, which is longer in the cycles that send the 10 ms frames;
 * ``uds.delay``: UDS responses delayed by 20 ms; p50 of TesterPresent's response time against
   the unimpaired p50;
 * ``overruns``: the cycle's overruns during the impaired and the unimpaired phases (from the
@@ -71,9 +74,16 @@ class _Phases:
                 request(self.control, {"cmd": "comm_clear", "name": "*"})
 
 
-def _modbus_latencies(client: Any, n: int) -> list[float]:
+def _modbus_latencies(client: Any, n: int, period_s: float = 0.010) -> list[float]:
+    """Request latencies of ``n`` reads polled every ``period_s``, as an automation samples.
+
+    Back-to-back requests would lock to the cycle: each would follow an answer released by
+    the cycle and wait for the rest of its work, which is the event loop's, not the fault's.
+    """
     out = []
-    for _ in range(n):
+    t0 = time.perf_counter()
+    for i in range(n):
+        time.sleep(max(0.0, t0 + i * period_s - time.perf_counter()))
         t = time.perf_counter()
         r = client.read_holding_registers(0, count=4)
         if not r.isError():
@@ -105,7 +115,7 @@ def _speeds(bus: can.BusABC, seconds: float) -> tuple[list[int], list[float]]:
     while time.perf_counter() < end:
         r = bus.recv(0.05)
         if r is not None and r.arbitration_id in (SPEEDS_ID, REF_ID):
-            arrivals.append((r.arbitration_id, time.perf_counter()))
+            arrivals.append((r.arbitration_id, r.timestamp))  # bus time (socketcand)
             if r.arbitration_id == SPEEDS_ID:
                 alive.append(r.data[6] >> 4)
     return alive, _relative(arrivals)
@@ -227,6 +237,8 @@ def run(requests: int = 2000, can_s: float = 8.0, uds_requests: int = 100) -> di
             "unimpaired": ph.overruns["unimpaired"], "impaired": ph.overruns["impaired"],
             "unimpaired_s": round(ph.seconds["unimpaired"], 1),
             "impaired_s": round(ph.seconds["impaired"], 1),
+            "unimpaired_per_s": ph.overruns["unimpaired"] / max(ph.seconds["unimpaired"], 1e-9),
+            "impaired_per_s": ph.overruns["impaired"] / max(ph.seconds["impaired"], 1e-9),
         }  # fmt: skip
         request(control, {"cmd": "stop"})
         proc.wait(30)

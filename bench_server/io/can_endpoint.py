@@ -275,13 +275,14 @@ class CanKind(Endpoint):
         assert iso is not None
         imp = self.impairer
         until = 0
+        due = station.tx_due()  # encoded first: held frames go at the point a cycle's own go
         if imp is not None:
             assert self._faults is not None
             until = self._faults.until_ns
             imp.stamp_ns = now = until - imp.half_ns
             for fid, data, ext in imp.release("to_client", until):
                 bus.send_now(fid, data, bool(ext))
-        for fid, payload in station.tx_due():
+        for fid, payload in due:
             bus.send(fid, payload)
         if bus.failure is not None:
             raise EndpointError(bus.failure)

@@ -76,6 +76,8 @@ class FaultsKind(Endpoint):
         #: what is due by this is released in the cycle in progress (monotonic ns)
         self.until_ns = 0
         self._tasks: set[Any] = set()
+        self._start_ns = 0  # when this cycle's drain ran (monotonic)
+        self._work_ns = 0  # how long the last cycle took from drain to emit
 
     def add(self, spec: FaultConfig, station: Station) -> Impairment:
         """Inject one fault live (from the control socket); it starts in this cycle or later.
@@ -124,12 +126,26 @@ class FaultsKind(Endpoint):
                 task.add_done_callback(self._tasks.discard)
             self._pending.clear()
         self.until_ns = self._until()
+        self._start_ns = now = time.monotonic_ns()
         if self.proxies:
-            # TCP: what a client sees is the time of writing, so round to the cycle nearest
-            # to the due time by the clock now (a late wake-up does not delay by a period)
-            now = time.monotonic_ns() + self._half_ns
+            # TCP: a client sees the time of writing. Messages are released at the start and
+            # at the end of each cycle, each at the release point nearest to its due time:
+            # here up to half-way to this cycle's end (its length estimated by the last one's)
             for p in self.proxies.values():
-                p.release(now)
+                p.release(now + self._work_ns // 2)
+
+    def emit(self, station: Station, k: int) -> None:
+        """Release the TCP messages due by half-way to the next cycle's start.
+
+        Answers to requests that came in while the cycle ran are made just after it: without
+        this second release point their delay would be rounded up by most of a period.
+        """
+        now = time.monotonic_ns()
+        self._work_ns = now - self._start_ns
+        if self.proxies:
+            next_start = now - self._work_ns + 2 * self._half_ns
+            for p in self.proxies.values():
+                p.release(now + max(0, next_start - now) // 2)
 
     def _until(self) -> int:
         """Release CAN frames due by this cycle's deadline plus half a period (monotonic ns).

@@ -99,6 +99,11 @@ class ProxyCounters:
     closed: int = 0
     reset: int = 0
     refused_s: float = 0.0
+    #: released messages, and their release time minus due time: sum and extremes (us)
+    released: int = 0
+    release_error_sum_us: float = 0.0
+    release_error_min_us: float = 0.0
+    release_error_max_us: float = 0.0
 
 
 class _Pipe:
@@ -165,8 +170,17 @@ class _Pipe:
     def release(self, until_ns: int) -> bool:
         """Write what is due by ``until_ns``; return True when nothing is left."""
         q = self.queue
-        while q and q[0][0] <= until_ns:
-            self.write(q.popleft()[1])
+        if q and q[0][0] <= until_ns:
+            c = self.conn.proxy.counters
+            now = time.monotonic_ns()
+            while q and q[0][0] <= until_ns:
+                due, msg = q.popleft()
+                self.write(msg)
+                err = (now - due) / 1e3
+                c.released += 1
+                c.release_error_sum_us += err
+                c.release_error_min_us = min(c.release_error_min_us, err)
+                c.release_error_max_us = max(c.release_error_max_us, err)
         return not q
 
 
