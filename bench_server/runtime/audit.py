@@ -6,9 +6,10 @@ event it raised, stamped with the station's time.  From it:
 * ``heartbeat``: the periods between writes of the ``heartbeat`` tag, and their jitter
   (|period - p50|);
 * ``pairs``: intervals from each occurrence of one command to the next occurrence of another
-  (at or after it, within :data:`WINDOW_S`); built in, ``release_to_apply``: from a pressure
-  command that falls to the next rise of another element's pressure command (the realised
-  tau of an overlap shift);
+  (at or after it, within :data:`WINDOW_S`); built in (:func:`overlaps`): ``apply_to_release``,
+  from an element's apply (its pressure command from 0 to above 0) to the release of another
+  that was applied then (the realised tau of the paper's overlap shift), and
+  ``release_to_apply``, the other order;
 * ``reactions``: from each bench event to the automation's next command after it (writes of
   ``heartbeat`` are beats, not reactions, and do not count);
 * ``commands`` (counts) and ``faults`` (communication faults, start and end).
@@ -189,35 +190,48 @@ def pair_intervals(
     return out
 
 
-def release_to_apply(
-    rows: Sequence[dict[str, Any]], mv: Sequence[str | None], first: str = "down"
-) -> list[float]:
-    """Ms from each falling pressure command to the next rise of another element's one.
+def overlaps(rows: Sequence[dict[str, Any]], first: str = "apply") -> list[float]:
+    """Ms between the two halves of each overlap of element pressure commands.
 
-    ``first = "up"``: from each rise to the next fall of another element's (the paper's τ:
-    the on-coming element applied, the off-going one released after the sleep).
+    An *apply* is an element's pressure command going from 0 to above 0, a *release* from
+    above 0 to 0 (CAN commands and writes alike).  ``first = "apply"`` (the paper's τ): from
+    each apply to a release of another element that was applied at that moment, when the
+    release is the next change of any element's pressure command and comes in a later cycle
+    (a gear change in one frame is no overlap).  ``first = "release"``: from each release to
+    an apply of another element that is the next change.  Within :data:`WINDOW_S`.
     """
-    second = "up" if first == "down" else "down"
-
-    def pressure(i: int, edge: str) -> str | None:
-        r = rows[i]
-        name = r.get(_NAME_FIELD.get(r["kind"], ""))
-        ok = mv[i] == edge and isinstance(name, str) and name.startswith(_PRESSURE)
-        return name if ok else None
-
-    rises = [(rows[i]["t_s"], i, n) for i in range(len(rows)) if (n := pressure(i, second))]
-    times = [t for t, _, _ in rises]
-    out = []
-    for i in range(len(rows)):
-        el = pressure(i, first)
-        if el is None:
+    level: dict[str, float] = {}
+    events: list[tuple[float, str, str, frozenset[str]]] = []
+    for r in rows:
+        field = _NAME_FIELD.get(r["kind"]) if r["kind"] in ("write", "can_cmd") else None
+        name, v = r.get(field or ""), r.get("value")
+        if not (isinstance(name, str) and name.startswith(_PRESSURE)):
             continue
-        t = rows[i]["t_s"]
-        j = bisect.bisect_left(times, t)
-        while j < len(rises) and rises[j][2] == el:
-            j += 1
-        if j < len(rises) and times[j] - t <= WINDOW_S:
-            out.append(_ms(times[j] - t))
+        if not isinstance(v, int | float):
+            continue
+        prev = level.get(name)
+        if prev is not None and prev <= 0.0 < v:
+            on = frozenset(k for k, x in level.items() if x > 0.0)
+            events.append((r["t_s"], name, "apply", on))
+        elif prev is not None and v <= 0.0 < prev:
+            events.append((r["t_s"], name, "release", frozenset()))
+        level[name] = float(v)
+    second = "release" if first == "apply" else "apply"
+    groups: dict[float, list[tuple[str, str, frozenset[str]]]] = {}
+    for t, name, what, on in events:  # one group per cycle (entries of one cycle share t_s)
+        groups.setdefault(t, []).append((name, what, on))
+    times = sorted(groups)
+    out = []
+    for t, t_next in itertools.pairwise(times):
+        here, nxt = groups[t], groups[t_next]
+        if any(w == second for _, w, _ in here) or t_next - t > WINDOW_S:
+            continue  # both halves in one cycle: a gear change, not an overlap
+        for name, what, on in here:
+            if what != first:
+                continue
+            if any(w == second and n != name and (first == "release" or n in on)
+                   for n, w, _ in nxt):  # fmt: skip
+                out.append(_ms(t_next - t))
     return out
 
 
@@ -276,8 +290,8 @@ def audit(rows: Sequence[dict[str, Any]], pairs: dict[str, tuple[Pattern, Patter
     p50 = stats_ms(periods, ("p50",))["p50"]
     jitter = [round(abs(p - p50), 6) for p in periods] if p50 is not None else []
     intervals = {
-        "release_to_apply": release_to_apply(rows, mv),
-        "apply_to_release": release_to_apply(rows, mv, first="up"),
+        "apply_to_release": overlaps(rows, "apply"),
+        "release_to_apply": overlaps(rows, "release"),
     }
     for name, (a, b) in pairs.items():
         intervals[name] = pair_intervals(rows, a, b, mv)

@@ -49,32 +49,38 @@ def test_no_beats_gives_none_not_an_error() -> None:
     assert hb["jitter_ms"] == {"p99": None}
 
 
-def test_release_to_apply_pairs_a_fall_with_the_next_rise_of_another_element() -> None:
+def test_release_to_apply_pairs_a_release_with_the_next_apply_of_another_element() -> None:
     rows = [
         can(0, "pressure_bar.K81", 10.0),  # first values: no direction
         can(0, "pressure_bar.B08", 0.0),
-        can(1000, "pressure_bar.K81", 2.0),  # falls ...
-        can(1100, "pressure_bar.K81", 4.0),  # a rise of the same element does not count
-        can(1250, "pressure_bar.B08", 10.0),  # ... B08 rises 250 ms after the fall
-        can(3000, "pressure_bar.B08", 0.0),  # falls; K81 rises in the same cycle: 0 ms
+        can(1000, "pressure_bar.K81", 0.0),  # released ...
+        can(1250, "pressure_bar.B08", 10.0),  # ... B08 applied 250 ms after the release
+        can(1310, "pressure_bar.B08", 12.0),  # B08 rises further: not an apply
+        can(2000, "pressure_bar.B08", 0.0),  # released, then the same element again: no pair
+        can(2100, "pressure_bar.B08", 10.0),
+        can(3000, "pressure_bar.B08", 0.0),  # released and K81 applied in one frame: no pair
         can(3000, "pressure_bar.K81", 10.0),
-        can(4000, "pressure_bar.K81", 0.0),  # falls; the next rise of another is > 5 s later
-        can(9500, "pressure_bar.B05", 5.0),  # first value of B05: not a rise
+        can(4000, "pressure_bar.K81", 0.0),  # released; the next apply is > 5 s later
+        can(9500, "pressure_bar.B05", 0.0),
         can(9600, "pressure_bar.B05", 6.0),
         can(9700, "pump_enable", 1.0),
     ]
     pair = audit(rows, {}).report["pairs"]["release_to_apply"]
-    assert pair["count"] == 2
-    assert pair["interval_ms"] == {"p50": 125.0, "p99": 247.5, "min": 0.0, "max": 250.0}
+    assert pair["count"] == 1
+    assert pair["interval_ms"] == {"p50": 250.0, "p99": 250.0, "min": 250.0, "max": 250.0}
 
 
 def test_apply_to_release_is_the_paper_s_tau() -> None:
-    """C2 (B08) applied, the automation sleeps tau, C1 (K81) released."""
+    """C2 (K27) applied, the automation sleeps tau, C1 (K81) released; gear changes are not."""
     rows = [
         can(0, "pressure_bar.K81", 12.0),
-        can(0, "pressure_bar.B08", 0.0),
-        can(1000, "pressure_bar.B08", 12.0),  # on-coming applied ...
+        can(0, "pressure_bar.K27", 0.0),
+        can(0, "pressure_bar.B08", 12.0),
+        can(1000, "pressure_bar.K27", 6.0),  # on-coming applied ...
         can(1251, "pressure_bar.K81", 0.0),  # ... off-going released 251 ms later
+        can(1700, "pressure_bar.K27", 12.0),  # the adjustment after synchronisation: no apply
+        can(3000, "pressure_bar.K81", 12.0),  # back to 3rd in one frame: no overlap
+        can(3000, "pressure_bar.K27", 0.0),
     ]
     pairs = audit(rows, {}).report["pairs"]
     assert pairs["apply_to_release"]["interval_ms"]["p50"] == 251.0
