@@ -50,7 +50,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         raise ConfigError(str(path), "", f"not text: {err.reason}") from err
     except ValueError as err:
         raise ConfigError(str(path), "", str(err).removeprefix(f"{path}: ")) from err
-    result = audit(rows, dict(args.pair))
+    result = audit(rows, dict(args.pair), args.heartbeat_timeout_s)
     report: dict[str, Any] = result.report
     if args.png:
         report["figures"] = [str(_figure(result.series, Path(args.png)))]
@@ -94,5 +94,12 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         action="append",
         default=[],
         help="intervals from A to the next B, patterns KIND:NAME[:up|:down|=VALUE]",
+    )
+    p.add_argument(
+        "--heartbeat-timeout-s",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="longer gaps between beats are absences, not periods (the PLC's timeout, 1 s)",
     )
     p.set_defaults(func=_cmd_audit)

@@ -4,7 +4,7 @@ The event log (:mod:`bench_server.io.events`) holds every command the bench took
 event it raised, stamped with the station's time.  From it:
 
 * ``heartbeat``: the periods between writes of the ``heartbeat`` tag, and their jitter
-  (|period - p50|);
+  (|period - p50|); a gap longer than the heartbeat timeout is an absence, not a period;
 * ``pairs``: intervals from each occurrence of one command to the next occurrence of another
   (at or after it, within :data:`WINDOW_S`); built in (:func:`overlaps`): ``apply_to_release``,
   from an element's apply (its pressure command from 0 to above 0) to the release of another
@@ -282,11 +282,20 @@ PERIOD_KEYS = ("p50", "p99", "min", "max", "mean", "std")
 PAIR_KEYS = ("p50", "p99", "min", "max")
 
 
-def audit(rows: Sequence[dict[str, Any]], pairs: dict[str, tuple[Pattern, Pattern]]) -> Audit:
-    """Return the report of an event log's entries, with ``pairs`` besides the built-in one."""
+def audit(
+    rows: Sequence[dict[str, Any]],
+    pairs: dict[str, tuple[Pattern, Pattern]],
+    beat_timeout_s: float = 1.0,
+) -> Audit:
+    """Return the report of an event log's entries, with ``pairs`` besides the built-in one.
+
+    :param beat_timeout_s: a gap between beats longer than this (the PLC's heartbeat timeout)
+        is an absence of the automation, not a period: counted in ``heartbeat.absences``.
+    """
     mv = moves(rows)
     beats = [r["t_s"] for r in rows if r["kind"] == "write" and r.get("tag") == "heartbeat"]
-    periods = [_ms(b - a) for a, b in itertools.pairwise(beats)]
+    gaps = [_ms(b - a) for a, b in itertools.pairwise(beats)]
+    periods = [g for g in gaps if g <= beat_timeout_s * 1e3]
     p50 = stats_ms(periods, ("p50",))["p50"]
     jitter = [round(abs(p - p50), 6) for p in periods] if p50 is not None else []
     intervals = {
@@ -301,6 +310,7 @@ def audit(rows: Sequence[dict[str, Any]], pairs: dict[str, tuple[Pattern, Patter
             "period_ms": stats_ms(periods, PERIOD_KEYS),
             "count": len(beats),
             "jitter_ms": stats_ms(jitter, ("p99",)),
+            "absences": len(gaps) - len(periods),
         },
         "pairs": {
             n: {"interval_ms": stats_ms(v, PAIR_KEYS), "count": len(v)}

@@ -70,6 +70,15 @@ def test_release_to_apply_pairs_a_release_with_the_next_apply_of_another_element
     assert pair["interval_ms"] == {"p50": 250.0, "p99": 250.0, "min": 250.0, "max": 250.0}
 
 
+def test_a_gap_longer_than_the_heartbeat_timeout_is_an_absence() -> None:
+    rows = [w(0, "heartbeat", 1), w(100, "heartbeat", 2), w(1300, "heartbeat", 3),
+            w(1400, "heartbeat", 4)]  # fmt: skip
+    hb = audit(rows, {}).report["heartbeat"]
+    assert hb["absences"] == 1
+    assert hb["period_ms"]["max"] == 100.0
+    assert audit(rows, {}, beat_timeout_s=2.0).report["heartbeat"]["period_ms"]["max"] == 1200.0
+
+
 def test_apply_to_release_is_the_paper_s_tau() -> None:
     """C2 (K27) applied, the automation sleeps tau, C1 (K81) released; gear changes are not."""
     rows = [
