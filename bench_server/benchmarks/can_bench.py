@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -33,7 +31,7 @@ import can
 import numpy as np
 
 from bench_server.benchmarks.common import control as request
-from bench_server.benchmarks.common import free_port
+from bench_server.benchmarks.common import free_port, spawn_server
 
 RATES = (1000, 5000, 10000, 20000)
 
@@ -178,16 +176,11 @@ def run_socketcand(n_requests: int, flood_s: float) -> dict[str, Any]:
     control = f"tcp://127.0.0.1:{ctl}"
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "t.bstl")
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "bench_server", "run", "--timing-log", log,
-             "--socketcand-port", str(port), "--control", control, "--telemetry", "tcp://127.0.0.1:*",
-             "--modbus-port", "0", "--no-opcua"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        proc = spawn_server(
+            "--timing-log", log, "--socketcand-port", str(port), "--control", control,
+            "--telemetry", "tcp://127.0.0.1:*", "--modbus-port", "0", "--no-opcua",
+            until="socketcand",
         )  # fmt: skip
-        assert proc.stderr is not None
-        for _ in range(200):
-            if "socketcand" in proc.stderr.readline():
-                break
         bus = can.Bus(
             interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True
         )

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 from typing import Any
 
 import zmq
@@ -32,3 +34,16 @@ def control(endpoint: str, cmd: dict[str, Any], timeout_s: float = 10.0) -> dict
     if not isinstance(rep, dict):
         raise BenchError(f"control reply is not an object: {rep!r}")
     return rep
+
+
+def spawn_server(*args: str, until: str = "ready") -> subprocess.Popen[str]:
+    """Start ``bench-server run ARGS`` and return once its stderr has printed ``until``."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench_server", "run", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    for _ in range(200):
+        if until in proc.stderr.readline():
+            break
+    return proc

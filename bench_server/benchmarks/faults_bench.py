@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -39,7 +37,7 @@ import can
 import numpy as np
 
 from bench_server.benchmarks.common import control as request
-from bench_server.benchmarks.common import free_port
+from bench_server.benchmarks.common import free_port, spawn_server
 
 SPEEDS_ID = 0x181  # TCU_Speeds, 10 ms, alive counter in bits 52..55
 REF_ID = 0x182  # TCU_Pressures_A, 10 ms, sent in the same cycles: the frames' due time
@@ -173,16 +171,10 @@ def run(requests: int = 2000, can_s: float = 8.0, uds_requests: int = 100) -> di
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "t.bstl")
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "bench_server", "run", "--timing-log", log,
-             "--socketcand-port", str(sc), "--control", control, "--modbus-port", str(mb),
-             "--telemetry", "tcp://127.0.0.1:*", "--no-opcua"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        proc = spawn_server(
+            "--timing-log", log, "--socketcand-port", str(sc), "--control", control,
+            "--modbus-port", str(mb), "--telemetry", "tcp://127.0.0.1:*", "--no-opcua",
         )  # fmt: skip
-        assert proc.stderr is not None
-        for _ in range(200):
-            if "ready" in proc.stderr.readline():
-                break
         ph = _Phases(control)
         client = ModbusTcpClient("127.0.0.1", port=mb, timeout=0.05, retries=0)
         try:

@@ -9,15 +9,12 @@ the shift fails on its tie-up time alone, as the routine's does.
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from automation.matrix import Server
-from tests.automation.test_eol_smoke import PLAN, ROOT
+from tests.helpers.shift_plan import run_shift
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -38,22 +35,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 
 def run(server: Server, tmp: Path, tau: int) -> dict[str, Any]:
-    plan = tmp / f"tau{tau}.toml"
-    plan.write_text(
-        f'extends = "{PLAN}"\ndbc_file = "{ROOT / "configs" / "tcu_eol.dbc"}"\n'
-        'procedures = ["init", "overlap_upshift_timed"]\n'
-        f"[overlap_upshift_timed]\ntau_ms = {tau}\n"
-    )
-    out = tmp / f"tau{tau}.json"
-    p = subprocess.run(
-        [sys.executable, "-m", "automation", "run", str(plan), "--modbus-port",
-         str(server.modbus_port), "--can-port", str(server.can_port), "--json", str(out)],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert out.exists(), p.stdout + p.stderr
-    init, shift = json.loads(out.read_text())["procedures"]
-    assert init["passed"], init
-    assert shift["error"] is None, shift
+    shift = run_shift(server, tmp, "overlap_upshift_timed", tau)
     assert [s["name"] for s in shift["steps"]] == [n.format(tau=tau) for n in STEPS]
     return {s["name"]: s for s in shift["steps"]} | {"passed": shift["passed"]}
 

@@ -11,7 +11,6 @@ must agree.  The dip limit is 200 N*m in both, so that the long sleep fails on i
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from typing import TYPE_CHECKING, Any
@@ -20,7 +19,7 @@ import pytest
 
 from automation.matrix import Server
 from bench_server.config.loader import load_config
-from tests.automation.test_eol_smoke import PLAN, ROOT
+from tests.helpers.shift_plan import run_shift
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -47,22 +46,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Any:
 
 
 def protocol(server: Server, tmp: Path, tau: int) -> dict[str, Any]:
-    plan = tmp / f"tau{tau}.toml"
-    plan.write_text(
-        f'extends = "{PLAN}"\ndbc_file = "{ROOT / "configs" / "tcu_eol.dbc"}"\n'
-        'procedures = ["init", "overlap_upshift"]\n'
-        f"[overlap_upshift]\ntau_ms = {tau}\nmax_torque_dip_nm = {DIP_LIMIT}\n"
-    )
-    out = tmp / f"tau{tau}.json"
-    p = subprocess.run(
-        [sys.executable, "-m", "automation", "run", str(plan), "--modbus-port",
-         str(server.modbus_port), "--can-port", str(server.can_port), "--json", str(out)],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert out.exists(), p.stdout + p.stderr
-    init, shift = json.loads(out.read_text())["procedures"]
-    assert init["passed"], init
-    assert shift["error"] is None, shift
+    shift = run_shift(server, tmp, "overlap_upshift", tau, f"max_torque_dip_nm = {DIP_LIMIT}\n")
     # the shift's own steps (its oil precondition is no verdict of the sweep's)
     steps = [s for s in shift["steps"] if not s["name"].startswith("oil temperature")]
     return {
