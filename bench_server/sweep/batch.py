@@ -18,7 +18,9 @@ from bench_server.core.errors import BenchError, BenchValueError
 from bench_server.plant.kernel import BatchBench
 from bench_server.plant.models.effects import X_TSET
 from bench_server.station import Station
-from bench_server.sweep.overlap import OverlapUpshift, OverlapUpshiftTimed, defects_of
+from bench_server.sweep.overlap import OverlapUpshift
+from bench_server.sweep.overlap_timed import OverlapUpshiftTimed
+from bench_server.sweep.shift_params import defects_of
 
 if TYPE_CHECKING:
     from bench_server.config.schema import BenchConfig

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
 from bench_server.core.errors import BenchError
-from bench_server.sweep import comm, overlap
+from bench_server.sweep import comm, shift_params
 from bench_server.sweep.batch import Shift
 from bench_server.sweep.grid import GridError, parse_grid
 from bench_server.sweep.run import Plan
@@ -56,18 +56,18 @@ def variants(
     """
     from bench_server.plant.defects import KINDS, SENSOR_KINDS
 
-    limits = {k: (lo, hi) for k, (_d, lo, hi) in overlap.PARAMS.items()}
+    limits = {k: (lo, hi) for k, (_d, lo, hi) in shift_params.PARAMS.items()}
     element_kinds = {k: f for k, f in KINDS.items() if k not in SENSOR_KINDS}
-    limits |= overlap.defect_params(element_kinds, params.train.element_names)
+    limits |= shift_params.defect_params(element_kinds, params.train.element_names)
     limits |= {k: (lo, hi) for k, (_d, lo, hi) in comm.FACTORS.items()}
     try:
-        varied, grid = parse_grid(specs, limits, overlap.ALIASES)
+        varied, grid = parse_grid(specs, limits, shift_params.ALIASES)
     except GridError as err:
         raise OptionError("--param", str(err).removeprefix("--param ")) from err
-    for name in (overlap.INTEGER | comm.INTEGER) & set(varied):
+    for name in (shift_params.INTEGER | comm.INTEGER) & set(varied):
         bad = [v[name] for v in grid if v[name] != int(v[name])]
         if bad:
-            why = "UDS record" if name in overlap.INTEGER else "a generator's seed"
+            why = "UDS record" if name in shift_params.INTEGER else "a generator's seed"
             raise OptionError("--param", f"{name} must be whole numbers ({why}), got {bad[0]:g}")
     wrong = comm.CAN_ONLY if procedure == "routine" else comm.UDS_ONLY
     for name in wrong & set(varied):
@@ -82,7 +82,7 @@ def variants(
         if problem is not None:
             raise OptionError("--param", problem)
     lo, hi = "sync_time_min_ms", "sync_time_max_ms"
-    d_lo, d_hi = overlap.PARAMS[lo][0], overlap.PARAMS[hi][0]
+    d_lo, d_hi = shift_params.PARAMS[lo][0], shift_params.PARAMS[hi][0]
     bad_v = next((v for v in grid if v.get(lo, d_lo) > v.get(hi, d_hi)), None)
     if bad_v is not None:
         raise OptionError("--param", f"{lo} above {hi} in a variant: {bad_v}")

@@ -32,13 +32,10 @@ test).  The row's ``failed`` names the checks that failed.  The automation sampl
 every ~2 ms, this procedure every cycle: near a limit its dip and peak can be a little larger
 than the automation's, its tie-up time different by about one sampling interval.
 
-Two timings of the same shift (``--procedure``): :class:`OverlapUpshift` (``routine``, the
-default) lets the TCU time tau in routine 0x0201; :class:`OverlapUpshiftTimed` (``timed``)
-times it itself, like the paper's automation, and commands the pressures by CAN command
-frames.  Both talk to the station through the links of :mod:`bench_server.sweep.comm`: a
-perfect link without communication factors, which gives the rows of a sweep without them.
-A communication error (a UDS request unanswered after its retries, a TCU command timeout)
-makes the row's verdict ``error``, not ``fail``.
+The TCU times tau in routine 0x0201 here (``--procedure routine``, the default);
+:class:`~bench_server.sweep.overlap_timed.OverlapUpshiftTimed` times it itself over CAN.  Both
+talk to the station through :mod:`bench_server.sweep.comm` (perfect without communication
+factors); a communication error makes the verdict ``error``, not ``fail``.
 """
 
 from __future__ import annotations
@@ -48,92 +45,18 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from automation.strain import TieUp
-from bench_server.ecu.uds.routines import OverlapShiftRoutine
 from bench_server.plc.program import Fault, Mode
 from bench_server.sweep import comm as comm_mod
 from bench_server.sweep.comm import Comm
+from bench_server.sweep.shift_params import PARAMS, gear_code, ns
 
 if TYPE_CHECKING:
     from bench_server.station import Station
 
-#: name -> (default, low, high); defaults are the smoke plan's (tested)
-PARAMS: dict[str, tuple[float, float, float]] = {
-    "tau_ms": (250.0, 0.0, 5000.0),
-    "input_torque_nm": (50.0, -400.0, 400.0),
-    "output_speed_rad_s": (100.0, 5.0, 600.0),
-    "hold_bar": (12.0, 0.0, 16.0),
-    "settle_s": (1.0, 0.05, 30.0),
-    "duration_s": (3.0, 0.1, 120.0),
-    "timeout_s": (10.0, 0.5, 600.0),
-    "sync_time_min_ms": (100.0, 0.0, 65535.0),
-    "sync_time_max_ms": (700.0, 0.0, 65535.0),
-    "max_torque_dip_nm": (250.0, 0.0, 1e5),
-    "max_torque_peak_nm": (900.0, 0.0, 1e5),
-    "max_tie_up_ms": (8.0, 0.0, 1e5),
-    "tie_up_contact_bar": (1.7, 0.01, 16.0),
-}
-ALIASES = {"tau": "tau_ms", "input_torque": "input_torque_nm", "speed": "output_speed_rad_s"}
-#: parameters that must be whole numbers (they travel as integers in the UDS record)
-INTEGER = frozenset({"tau_ms"})
 #: the automation's init speed tolerance, its wait after the shift and its heartbeat period
 AT_SPEED_RAD_S, AFTER_S, BEAT_S = 2.0, 0.5, 0.1
-#: range of a UUT defect factor parameter ``<kind>.<element>`` (1.0 = the good element)
-DEFECT_FACTOR = (0.05, 10.0)
-
-
-def defect_params(
-    kinds: dict[str, float | None], elements: tuple[str, ...]
-) -> dict[str, tuple[float, float]]:
-    """Return the defect factor parameters ``<kind>.<element>`` -> allowed range.
-
-    Every defect kind with a factor (``bench_server.plant.defects.KINDS``) on every shift
-    element: a sweep over ``slow_fill.K27=1:2:0.1`` asks at which severity the procedure
-    catches the defect.
-    """
-    return {f"{k}.{e}": DEFECT_FACTOR for k, f in kinds.items() if f is not None for e in elements}
-
-
-def defects_of(variant: dict[str, float]) -> dict[str, float]:
-    """Return the defect factor parameters of a variant (the names with a dot)."""
-    return {k: v for k, v in variant.items() if "." in k}
-
-
 #: the tester's UDS timing: P2 (answer or 0x78 within), P2* (after a 0x78), attempts per request
 P2_S, P2_STAR_S, UDS_ATTEMPTS = 0.2, 5.0, 3
-#: the automation's cyclic command frames: every 10 ms, and at once on a change
-COMMAND_PERIOD_S = 0.01
-#: the procedures: the TCU-timed routine 0x0201, or timed by the procedure over CAN
-PROCEDURES = ("routine", "timed")
-#: the timed procedure does what routine 0x0201 does, with the routine's own settings
-SHIFT_BAR = OverlapShiftRoutine.shift_pressure_bar
-ADJUST_S = OverlapShiftRoutine.adjust_delay_s
-SYNC_TOLERANCE = OverlapShiftRoutine.sync_tolerance
-SYNC_TIMEOUT_S = OverlapShiftRoutine.timeout_s
-TIMED_OUT = "the TCU reported a command timeout (its safe state: zero pressure)"
-
-
-def _ns(t_s: float) -> int:
-    return round(t_s * 1e9)
-
-
-#: CSV columns of a result, in order
-COLUMNS = (
-    "variant", *PARAMS, "status", "synchronised", "sync_time_ms", "torque_before_nm",
-    "torque_dip_nm", "torque_peak_nm", "tie_up_ms", "energy_c1_j", "energy_c2_j", "plc_mode",
-    "fault_code",
-    "shift_start_s", "simulated_s", "pass_synchronised", "pass_sync_time", "pass_torque_dip",
-    "pass_torque_peak", "pass_tie_up", "pass_plc_running", "verdict", "failed", "error",
-)  # fmt: skip
-#: more columns when the procedure is timed or a communication factor is given (after
-#: ``variant``): the procedure, every factor, the realised tau, frames and UDS messages lost
-COMM_COLUMNS = (
-    "procedure", *comm_mod.FACTORS, "tau_realised_ms", "can_frames_lost", "uds_lost",
-)  # fmt: skip
-
-
-def gear_code(gear: str) -> int:
-    """Gear name -> the routine's gear byte (R = 10)."""
-    return 10 if gear == "R" else int(gear)
 
 
 @dataclass
@@ -223,15 +146,15 @@ class OverlapUpshift:
         self._transmit(s)
 
     def _transmit(self, s: Station) -> None:
-        now = _ns(s.t_s)
+        now = ns(s.t_s)
         self._attempts += 1
         self._pending = False
-        self._deadline_ns = now + _ns(P2_S)
+        self._deadline_ns = now + ns(P2_S)
         self.comm.uds_req.send(now, self._req)
 
     def _pump(self, s: Station) -> None:
         """Move what is due: requests to the station, its answers to the tester; P2 timeouts."""
-        c, now = self.comm, _ns(s.t_s)
+        c, now = self.comm, ns(s.t_s)
         while True:
             moved = False
             for req in c.uds_req.due(now):
@@ -263,7 +186,7 @@ class OverlapUpshift:
         if r[0] == 0x7F and len(r) >= 3 and r[1] == req[0]:
             if r[2] == 0x78:  # response pending: wait P2*
                 self._pending = True
-                self._deadline_ns = _ns(s.t_s) + _ns(P2_STAR_S)
+                self._deadline_ns = ns(s.t_s) + ns(P2_STAR_S)
                 return
             self._req = None
             where = "the routine" if self._pending else f"service 0x{req[0]:02X}"
@@ -380,7 +303,7 @@ class OverlapUpshift:
                 )  # fmt: skip
         # the procedure samples every cycle (a TCU timeout counts in any phase); what it
         # measures counts during the shift (_sample)
-        c, now = self.comm, _ns(s.t_s)
+        c, now = self.comm, ns(s.t_s)
         sample = (out.t_out_nm, out.w_in_rad_s, out.w_out_rad_s, out.pressures_bar[i2])
         c.samples.send(now, (sample, s.tcu.timed_out))
         for got, timed_out in c.samples.due(now):
@@ -470,145 +393,3 @@ class OverlapUpshift:
             "failed": " ".join(k.removeprefix("pass_") for k, ok in checks.items() if not ok),
             "error": self.error,
         }
-
-
-@dataclass
-class OverlapUpshiftTimed(OverlapUpshift):
-    """The same shift timed by the procedure itself, as the paper's automation does.
-
-    Instead of routine 0x0201 the procedure commands the element pressures over CAN (the
-    station's EOL command frames, :func:`~bench_server.io.can_matrix.encode_command`, every
-    10 ms and at once on a change), from ``begin`` on: t0 C2 at the routine's shift
-    pressure, t0 + tau C1 released, synchronisation (the bench's speeds within the
-    routine's tolerance of the to-gear's ratio) measured from its samples, 100 ms later the
-    to-gear at ``hold_bar``; no synchronisation within the routine's 3 s is status 1.
-    A TCU command timeout seen in the samples (the status frame's ``CmdTimeout``) makes the
-    row an error.
-    """
-
-    procedure = "timed"
-    _p: list[float] = field(default_factory=list)  # pressure commands, bar
-    _version: int = 0  # of the command; every change is a new one
-    _dirty: bool = False
-    _next_send_ns: int = 0
-    _counter: int = 0
-    _msgs: list[tuple[str, int, list[tuple[str, str]]]] = field(default_factory=list)
-    _arrived: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
-    _v_apply: int | None = None
-    _v_release: int | None = None
-    _release_ns: int = 0
-    _released: bool = False
-    _synced_ns: int | None = None
-    _ending: bool = False
-    _timed_out_seen: bool = False
-    _tau: float | None = None
-
-    def begin(self, s: Station) -> None:
-        """Step 1, with the command frames taking over from the station's manual command."""
-        mx: Any = s.matrix
-        if mx is None:
-            raise ValueError("the timed procedure needs the station's CAN matrix")
-        groups: dict[str, tuple[int, list[tuple[str, str]]]] = {}
-        for name, (msg, sig) in mx.rx_map.items():
-            groups.setdefault(msg.name, (msg.frame_id, []))[1].append((name, sig.name))
-        self._msgs = [(m, fid, sigs) for m, (fid, sigs) in groups.items()]
-        self._p = [0.0] * len(s.params.train.element_names)
-        super().begin(s)
-
-    def _set(self, pressures: dict[int, float]) -> int:
-        for k, v in pressures.items():
-            self._p[k] = v
-        self._version += 1
-        self._dirty = True
-        return self._version
-
-    def _gear(self, s: Station, gear: str) -> None:
-        els = s.params.train.gears[gear].elements
-        hold = self.values["hold_bar"]
-        names = s.params.train.element_names
-        self._set({k: hold if n in els else 0.0 for k, n in enumerate(names)})
-
-    def _signal(self, name: str, names: tuple[str, ...]) -> float:
-        if name.startswith("pressure_bar."):
-            return self._p[names.index(name.removeprefix("pressure_bar."))]
-        return {"pump_enable": 1.0, "eol_mode": 1.0}.get(name, 0.0)
-
-    def _commands(self, s: Station) -> None:
-        from bench_server.io.can_matrix import encode_command
-
-        now = _ns(s.t_s)
-        mx: Any = s.matrix
-        if self._dirty or now >= self._next_send_ns:
-            names = s.params.train.element_names
-            for i, (msg, fid, sigs) in enumerate(self._msgs):
-                values = {sig: self._signal(name, names) for name, sig in sigs}
-                data = encode_command(mx, msg, values, self._counter)
-                self.comm.can_link(i, fid).send(now, (fid, data, self._version))
-            self._counter += 1
-            self._next_send_ns = now + _ns(COMMAND_PERIOD_S)
-            self._dirty = False
-        for i, (_msg, fid, _sigs) in enumerate(self._msgs):
-            for fid_, data, version in self.comm.can_link(i, fid).due(now):
-                s.receive(fid_, data)
-                seen = self._arrived.setdefault(fid_, [])
-                if not seen or version > seen[-1][0]:
-                    seen.append((version, now))
-
-    def _shift(self, s: Station) -> None:
-        self._start_shift(s)
-        self._v_apply = self._set({self._c[1]: SHIFT_BAR})
-        self._release_ns = _ns(s.t_s) + _ns(self.values["tau_ms"] / 1000.0)
-        self.tau_ms = self.values["tau_ms"]
-
-    def _step(self, s: Station) -> None:
-        if self.phase != "shift":
-            return
-        now, t0 = _ns(s.t_s), _ns(self.t_shift_s)
-        if not self._released and now >= self._release_ns:
-            self._v_release = self._set({self._c[0]: 0.0})
-            self._released = True
-        if self._synced_ns is not None and now >= self._synced_ns + _ns(ADJUST_S):
-            self.status, self.sync_ms = 0, round((self._synced_ns - t0) / 1e6)
-        elif self._synced_ns is None and now - t0 > _ns(SYNC_TIMEOUT_S):
-            self.status, self.sync_ms = 1, 0xFFFF
-        else:
-            return
-        self._gear(s, self.to_gear)
-        self._ending = True
-
-    def after_cycle(self, s: Station) -> None:
-        """Step 4, and the end of the shift once the to-gear is commanded."""
-        super().after_cycle(s)
-        if self._ending and self.phase == "shift":
-            self._ending = False
-            self._enter("after", s.t_s)
-
-    def _sample(self, s: Station, got: tuple[float, ...], timed_out: bool) -> None:
-        self._timed_out_seen |= timed_out
-        super()._sample(s, got, timed_out)
-        if self.phase != "shift" or not self._released or self._synced_ns is not None:
-            return
-        _t, w_in, w_out, _p = got
-        to = float(s.params.train.gears[self.to_gear].ratio)
-        if abs(w_out) > 1.0 and abs(w_in / w_out - to) <= SYNC_TOLERANCE * abs(to):
-            self._synced_ns = _ns(s.t_s)
-
-    def _first_arrival(self, element: int, version: int | None, s: Station) -> int | None:
-        if version is None:
-            return None
-        mx: Any = s.matrix
-        name = s.params.train.element_names[element]
-        fid = mx.rx_map[f"pressure_bar.{name}"][0].frame_id
-        return next((t for v, t in self._arrived.get(fid, []) if v >= version), None)
-
-    def _tau_realised_ms(self) -> float | None:
-        return self._tau
-
-    def result(self, s: Station, index: int) -> dict[str, Any]:
-        """Return the row, with the realised tau: from the apply's arrival to the release's."""
-        if self._timed_out_seen and not self.error:
-            self.error, self.comm_error = TIMED_OUT, True
-        apply = self._first_arrival(self._c[1], self._v_apply, s)
-        release = self._first_arrival(self._c[0], self._v_release, s)
-        self._tau = None if apply is None or release is None else (release - apply) / 1e6
-        return super().result(s, index)

@@ -14,7 +14,7 @@ import csv
 import json
 from typing import TYPE_CHECKING, Any
 
-from bench_server.sweep.overlap import COLUMNS, COMM_COLUMNS
+from bench_server.sweep.shift_params import COLUMNS, COMM_COLUMNS
 
 if TYPE_CHECKING:
     from pathlib import Path

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 from bench_server.core.errors import BenchError
 from bench_server.sweep.batch import Shift, run_chunk
-from bench_server.sweep.overlap import defects_of
+from bench_server.sweep.shift_params import defects_of
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Generator

@@ -21,13 +21,10 @@ from bench_server.sweep import options
 from bench_server.sweep.batch import Shift, run_chunk
 from bench_server.sweep.comm import Link, can_loss_model
 from bench_server.sweep.options import OptionError
-from bench_server.sweep.overlap import (
-    COMM_COLUMNS,
-    TIMED_OUT,
-    OverlapUpshift,
-    OverlapUpshiftTimed,
-)
+from bench_server.sweep.overlap import OverlapUpshift
+from bench_server.sweep.overlap_timed import TIMED_OUT, OverlapUpshiftTimed
 from bench_server.sweep.report import read_csv
+from bench_server.sweep.shift_params import COMM_COLUMNS
 
 if TYPE_CHECKING:
     from pathlib import Path

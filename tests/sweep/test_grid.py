@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from bench_server.sweep.grid import GridError, parse_grid, parse_values
-from bench_server.sweep.overlap import ALIASES, PARAMS
+from bench_server.sweep.shift_params import ALIASES, PARAMS
 
 LIMITS = {k: (lo, hi) for k, (_d, lo, hi) in PARAMS.items()}
 

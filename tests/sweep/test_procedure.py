@@ -18,7 +18,8 @@ from bench_server.plant.kernel import FastBench
 from bench_server.plant.ports import PlantInputs
 from bench_server.station import Station
 from bench_server.sweep.batch import Shift, run_chunk
-from bench_server.sweep.overlap import PARAMS, OverlapUpshift
+from bench_server.sweep.overlap import OverlapUpshift
+from bench_server.sweep.shift_params import PARAMS
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -10,7 +10,7 @@ import pytest
 from bench_server.config.loader import load_config
 from bench_server.config.plant import load_bench_params
 from bench_server.sweep.batch import Shift, run_chunk
-from bench_server.sweep.overlap import PARAMS
+from bench_server.sweep.shift_params import PARAMS
 
 TAUS = (150.0, 250.0, 300.0, 400.0)
 
