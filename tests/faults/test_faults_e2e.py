@@ -308,6 +308,34 @@ def test_can_faults_on_one_frame_id(bench: Server, fault: dict[str, Any], check:
     assert check(got), [(hex(m.arbitration_id), m.data.hex()) for m in got[:20]]
 
 
+def test_can_delay_holds_a_frame_id_back_by_whole_cycles(bench: Server) -> None:
+    """TCU_Speeds 30 ms late, against TCU_Pressures_A, sent in the same cycles (every 10 ms).
+
+    Undelayed, one Pressures_A frame comes between two Speeds frames.  Held 30 cycles, the
+    first late Speeds frame comes after three more Pressures_A frames: 4 between, once; then
+    one again (the order of sends on the bus, which no wake-up latency changes).
+    """
+    with can_client(bench) as bus:
+        got = frames(bus, 0.2)
+        bench.inject(endpoint="can", kind="delay", frame_ids=[SPEEDS], delay_ms=30.0)
+        end = time.monotonic() + 0.4  # what came meanwhile is still in the client's buffer
+        while time.monotonic() < end:
+            if (m := bus.recv(0.05)) is not None:
+                got.append(m)
+    between, runs = 0, []
+    for m in got:
+        if m.arbitration_id == PRESSURES_A:
+            between += 1
+        elif m.arbitration_id == SPEEDS:
+            runs.append(between)
+            between = 0
+    runs = runs[1:]  # before the first Speeds frame: not a whole run
+    assert len(runs) > 20
+    assert sorted(set(runs)) == [1, 4], runs
+    assert runs.count(4) == 1
+    assert steps(got) == {1}  # nothing lost, nothing reordered
+
+
 def test_corrupt_crc_breaks_the_checksum_the_tester_checks(bench: Server) -> None:
     def crc_ok(m: can.Message) -> bool:
         data = bytes(m.data)
