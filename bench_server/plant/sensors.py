@@ -146,6 +146,20 @@ class Sensing:
         self.values: tuple[float, ...] = (0.0,) * 5
         self.set_defects(())
         self._s = np.zeros((5, max(state_size(p) for p in self._p)))
+        self._compile()
+
+    def _compile(self) -> None:
+        """Step the compiled bank once on scratch states: numba compiles (or loads) it now.
+
+        Otherwise the first timed cycle compiles it: about a second on a fresh install, long
+        enough to overrun and to let the control socket's replies time out.
+        """
+        s = np.zeros_like(self._s)
+        for i, p in enumerate(self._p):
+            row = initial_state(p, 0.0, 0.0)
+            s[i, : row.shape[0]] = row
+        w = np.zeros(5)
+        speed_sensor_bank(self._p, s, w, w, 0.0, self.cycle_s, np.zeros(5))
 
     def set_defects(self, defects: Sequence[Defect]) -> None:
         """Give the TCU sensors the unit's sensor defects (the states carry on)."""

@@ -173,3 +173,26 @@ def test_sensing_takes_the_unit_s_sensor_defects() -> None:
     assert vals[1] == 0.0
     assert vals[2] == pytest.approx(80.0, rel=0.05)
     assert vals[3:] == pytest.approx((100.0, 50.0), rel=2e-3)
+
+
+def test_building_the_sensing_compiles_its_kernel_before_the_first_cycle() -> None:
+    """A fresh interpreter: after Sensing() the bank has a compiled signature (no first-cycle
+    compile, which took ~1 s on a fresh install and overran the first timed cycles)."""
+    import subprocess
+    import sys
+
+    code = (
+        "from bench_server.config import load_config\n"
+        "from bench_server.config.plant import load_bench_params\n"
+        "from bench_server.config.station import station_parts\n"
+        "from bench_server.plant.models.sensor import speed_sensor_bank\n"
+        "cfg = load_config(None)\n"
+        "parts = station_parts(cfg, load_bench_params(cfg), None, None)\n"
+        "from bench_server.plant.sensors import Sensing\n"
+        "assert not speed_sensor_bank.signatures\n"
+        "Sensing(parts.sensing, 0.001)\n"
+        "print(len(speed_sensor_bank.signatures))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1"
