@@ -168,10 +168,10 @@ class FaultsKind(Endpoint):
         }
 
     def describe(self) -> str:
-        """How many faults are scheduled, with which seed."""
+        """The layer is on; how many faults are scheduled, with which seed."""
         n = len(self.layer.faults)
         src = self._ctx.cfg.faults.file
-        return f"{n} scheduled{f' from {src}' if src else ''}, seed {self.layer.seed}"
+        return f"on, {n} scheduled{f' from {src}' if src else ''}, seed {self.layer.seed}"
 
     async def close(self) -> None:
         """Forget the transitions not yet acted on (the transports are closed)."""
