@@ -168,7 +168,7 @@ class FaultsKind(Endpoint):
         }
 
     def describe(self) -> str:
-        """The layer is on; how many faults are scheduled, with which seed."""
+        """Say the layer is on, how many faults are scheduled, with which seed."""
         n = len(self.layer.faults)
         src = self._ctx.cfg.faults.file
         return f"on, {n} scheduled{f' from {src}' if src else ''}, seed {self.layer.seed}"
