@@ -123,7 +123,6 @@ class FaultLayer:
         self.seed = seed
         self.faults: list[Impairment] = []
         self._active: dict[str, tuple[Impairment, ...]] = {}
-        self.version = 0  # bumped whenever the active set changes
         for spec in faults:
             self.add(spec)
 
@@ -190,7 +189,6 @@ class FaultLayer:
                     f.state, f.t_end_s = "ended", t_s
                     out.append(("fault_end", f))
         if out:
-            self.version += 1
             act: dict[str, list[Impairment]] = {}
             for f in self.faults:
                 if f.state == "active":
