@@ -70,6 +70,11 @@ class RuntimeConfig(_Model):
         description="late cycles run back to back before skipping (100: a 100 ms stall)",
     )
     duration_s: float = Field(0.0, ge=0.0, description="stop after this long; 0 = until stopped")
+    processes: Literal["split", "single"] = Field(
+        "split",
+        description="split: the cycle in its own process, the endpoints in another; "
+        "single: everything on one event loop (tests, sweeps, a virtual CAN bus shared in-process)",
+    )
     timing_log: str | None = Field(
         "timing.bstl", description="per-cycle timing log (binary); null = none"
     )
