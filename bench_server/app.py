@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bench_server.config.station import build_matrix, station_parts
-from bench_server.core.errors import ConfigError
+from bench_server.core.errors import ConfigError, EndpointError
 from bench_server.io import endpoint
 from bench_server.io.supervisor import Supervisor
 from bench_server.plant.kernel import FastBench
@@ -38,6 +38,7 @@ if TYPE_CHECKING:
 
     from bench_server.config.schema import BenchConfig
     from bench_server.plant.bench import BenchParams
+    from bench_server.runtime.split import CycleBridge
 
 
 @dataclass(frozen=True)
@@ -56,9 +57,12 @@ class Run:
     Tests step it by hand (:meth:`cycle`) with endpoints that were never opened.
     """
 
-    def __init__(self, station: Station, sup: Supervisor) -> None:
+    def __init__(
+        self, station: Station, sup: Supervisor, bridge: CycleBridge | None = None
+    ) -> None:
         self.station = station
         self.sup = sup
+        self.bridge = bridge
         self.runner: CycleRunner | None = None
         self.t_start_ns = 0
         self._stop_early = False
@@ -74,9 +78,17 @@ class Run:
     def cycle(self, k: int) -> None:
         """Endpoints drain in, the station steps, endpoints emit."""
         self._k = k
-        self.sup.drain(self.station)
-        self.station.cycle(k)
-        self.sup.emit(self.station, k)
+        bridge = self.bridge
+        if bridge is None:
+            self.sup.drain(self.station)
+            self.station.cycle(k)
+            self.sup.emit(self.station, k)
+            return
+        bridge.work(k, self.station.cycle, self.status, self.timing())
+        if bridge.stop_requested:
+            self.stop()
+        if bridge.failure is not None:
+            raise EndpointError(bridge.failure)
 
     def due(self) -> float | None:
         """Return the next deadline as wall-clock seconds (what arrived by then is this cycle's)."""
@@ -111,6 +123,10 @@ class Run:
             "can": None,
         }
         out["plc"]["fieldbus"] = {}
+        out["processes"] = {"mode": "single"} if self.bridge is None else self.bridge.status()
+        mx = self.station.matrix
+        if self.bridge is not None and mx is not None:  # the endpoint process puts it in "can"
+            out["processes"]["matrix"] = vars(mx.counters).copy()
         self.sup.status_into(out)
         return out
 
@@ -145,6 +161,16 @@ async def _serve(
     _check_writable(timing_log)
     matrix = build_matrix(cfg, params, config_path) if cfg.can.enabled else None
     station = Station(station_parts(cfg, params, plant, config_path, matrix, image=True))
+    bridge = None
+    if cfg.runtime.processes == "split":  # before the real-time options: not inherited
+        from bench_server.runtime.split import CycleBridge
+
+        bridge = CycleBridge(station, cfg, config_path, timing_log)
+        try:
+            bridge.start()
+        except BaseException:
+            bridge.close()
+            raise
     rt = cfg.runtime.realtime
     applied = realtime.apply(
         realtime.RealtimeOptions(
@@ -162,7 +188,7 @@ async def _serve(
     error: str | None = None
     log: TimingLog | None = None
     sup = Supervisor(grace_s=2.0)
-    run = Run(station, sup)
+    run = Run(station, sup, bridge)
     for sig in (signal.SIGINT, signal.SIGTERM):  # until every endpoint is closed again
         loop.add_signal_handler(sig, run.stop)
     try:
@@ -171,13 +197,16 @@ async def _serve(
                 cfg, station, config_path, run.stop, run.status, run.timing, run.due
             )
             ctx.timing_log = timing_log  # the event log goes beside it
-            for kind in endpoint.enabled(cfg, timing_log):
+            for kind in endpoint.enabled(cfg, timing_log) if bridge is None else ():
                 ep = endpoint.make(kind, ctx)
                 await sup.start(ep)
                 ctx.opened[kind] = ep
                 options[kind] = {"effective": True, "detail": ep.describe()}
+            if bridge is not None:
+                options.update(bridge.options)
+            options["processes"] = {"effective": True, "detail": _processes(bridge)}
             report(options)
-            ready(sup.describe())
+            ready(sup.describe() if bridge is None else bridge.endpoints)
             # every endpoint is up: only now the clock starts, so the first cycle is on time
             clock = MonotonicClock()
             period = round(params.cycle_s * 1e9)
@@ -198,6 +227,8 @@ async def _serve(
             )  # fmt: skip
             if run._stop_early:
                 run.runner.stop()
+            if bridge is not None:
+                bridge.started(schedule.deadline(0), period)
             run.t_start_ns = clock.now_ns()
             try:
                 await drive(run.runner, timer, clock)
@@ -211,8 +242,22 @@ async def _serve(
         if log is not None:
             log.close()
         applied.close()
+        if bridge is not None:
+            bridge.close()
     assert log is not None
-    return _result(sup, log, timing_log, options, error)
+    final = None if bridge is None else bridge.final or {}
+    return _result(sup, log, timing_log, options, error, final)
+
+
+def _processes(bridge: CycleBridge | None) -> str:
+    """One line of the start-up report: where the cycle and the endpoints run."""
+    if bridge is None:
+        return "single: the cycle and the endpoints on one event loop (runtime.processes)"
+    pid = bridge.proc.pid if bridge.proc is not None else "?"
+    return (
+        f"split: the cycle in this process, the endpoints in process {pid} "
+        '(runtime.processes = "single" runs them on one loop)'
+    )
 
 
 def _check_writable(path: str | None) -> None:
@@ -229,17 +274,30 @@ def _check_writable(path: str | None) -> None:
 
 
 def _result(
-    sup: Supervisor, log: TimingLog, timing_log: str | None, options: dict[str, Any], error: Any
+    sup: Supervisor,
+    log: TimingLog,
+    timing_log: str | None,
+    options: dict[str, Any],
+    error: Any,
+    final: dict[str, Any] | None = None,
 ) -> RunResult:
-    """Return the run's summary from the timing log and the endpoints' final counters."""
+    """Return the run's summary from the timing log and the endpoints' final counters.
+
+    :param final: the endpoint process' last counters (the split mode; None: ``sup``'s).
+    """
     summ = summary(log.header, log.records())
     telemetry = sup.get("telemetry")
     counts = telemetry.status() if telemetry is not None else None
-    summ.update(counts or {"telemetry_sent": 0, "telemetry_drops": 0})
+    if final is not None:
+        counts = {k: final[k] for k in ("telemetry_sent", "telemetry_drops") if k in final}
+    summ.update({"telemetry_sent": 0, "telemetry_drops": 0, **(counts or {})})
     summ["timing_log"] = timing_log
     summ["log_buffers_added"] = log.extra_buffers
     record = sup.get("record")
-    if record is not None and (st := record.status()) is not None:
+    st = record.status() if record is not None else None
+    if final is not None:
+        st = final.get("record")
+    if st is not None:
         summ["record"] = st
         if st["error"] is not None:
             error = error or f"recording: {st['error']}"

@@ -2,10 +2,12 @@
 
 Two transports, each against the full server (plant, TCU, UDS, matrix, telemetry off):
 
-* ``virtual``: python-can's in-process virtual bus; the server runs in this process and the
-  tester in a thread (both share one interpreter: the figures include GIL contention);
-* ``socketcand``: the server runs as ``bench-server run`` in a subprocess and the tester
-  connects with python-can's ``socketcand`` client over loopback TCP.
+* ``virtual``: python-can's in-process virtual bus; the server runs in this process, on one
+  loop (``runtime.processes = "single"``: the bus must be the tester's), and the tester in a
+  thread (both share one interpreter: the figures include GIL contention);
+* ``socketcand``: the server runs as ``bench-server run`` in a subprocess (its default split
+  mode: the cycle in one process, the endpoints in another) and the tester connects with
+  python-can's ``socketcand`` client over loopback TCP.
 
 UDS latency is request frame sent -> first response frame received, for TesterPresent
 (single frame) and ReadDataByIdentifier F190 (first frame of a multi-frame response).
@@ -140,6 +142,8 @@ def run_virtual(n_requests: int, flood_s: float) -> dict[str, Any]:
     control = f"tcp://127.0.0.1:{free_port()}"
     over = {
         "can.channel": (channel, "bench"),
+        # the tester's virtual bus is in this process: so must the server's endpoints be
+        "runtime.processes": ("single", "bench"),
         "control.endpoint": (control, "bench"),
         "telemetry.enabled": (False, "bench"),
         "socketcand.enabled": (False, "bench"),

@@ -2,11 +2,10 @@
 
 Reception: on a bus with a file descriptor (socketcan) a reader on the event loop takes
 *every* frame waiting in the socket each time it is readable -- python-can's
-:class:`can.Notifier` would take one per loop pass, which is one per cycle when the cycle
-runs late (a slow host, a TCG guest), so the socket overflowed, the kernel dropped the newer
-frames and one command message of a pair went stale (the TCU timed out); other interfaces
-keep the notifier's reader thread, which reads as fast as frames come.  Every frame lands in
-a bounded deque:
+:class:`can.Notifier` would take one per loop pass, one per cycle when the cycle runs late
+(a slow host, a TCG guest): the socket overflowed, the kernel dropped the newer frames and
+one command message of a pair went stale (the TCU timed out); other interfaces keep the
+notifier's thread, which reads as fast as frames come.  Every frame lands in a bounded deque:
 when it is full the oldest frames are dropped and counted (``rx_overflow``), so a burst
 neither stalls the cycle nor grows memory.  A listener error or a dead interface is recorded
 in :attr:`CanEndpoint.failure` and the server stops on it (python-can#1912, #1865 show how
@@ -27,6 +26,7 @@ import can
 
 from bench_server.core.errors import ConfigError, EndpointError
 from bench_server.faults.can import CanImpairer, Protection, UdsImpairer
+from bench_server.io.can_frames import split_due, with_data
 from bench_server.io.endpoint import Endpoint
 from bench_server.io.isotp_channel import IsoTpChannel
 
@@ -169,38 +169,13 @@ class CanEndpoint:
         self.bus.shutdown()
 
 
-#: a receive timestamp this far ahead of the cycle is not a time to wait for (another clock)
-_FUTURE_S = 1.0
-
-
-def split_due(
-    frames: list[can.Message], due_s: float | None
-) -> tuple[list[can.Message], list[can.Message]]:
-    """Split received frames into those of this cycle and those of a later one.
-
-    A cycle that runs late to catch up (after the process was stalled) takes only the frames
-    that had arrived by the next cycle's deadline, so that each frame reaches the cycle of the
-    simulated time it arrived at and a stall does not look like a silent sender (a TCU command
-    timeout) followed by a burst.  On time (``due_s`` ahead of every arrival) all are taken.
-    Frames without a receive time, or stamped more than a second ahead, are taken at once.
-    """
-    if due_s is None:
-        return frames, []
-    now: list[can.Message] = []
-    later: list[can.Message] = []
-    for m in frames:
-        ts = m.timestamp
-        (later if due_s < ts <= due_s + _FUTURE_S else now).append(m)
-    return now, later
-
-
 class CanKind(Endpoint):
     """The ``can`` endpoint kind: the bus, the station's cyclic frames and UDS over ISO-TP.
 
-    Drain: the frames due go out first (their period jitter is then the wake-up jitter
-    alone), then every received frame goes to ISO-TP (the UDS request id) or to the station,
-    and the complete UDS requests are answered.  Emit: the station's own UDS responses go
-    out, ISO-TP sends what is queued.
+    Drain: the frames due go out first (their period jitter is the wake-up jitter alone),
+    then each received frame goes to ISO-TP (the UDS request id) or to the station, and the
+    complete UDS requests are answered.  Emit: the station's own UDS responses go out,
+    ISO-TP sends what is queued.
     """
 
     name = "can"
@@ -282,8 +257,7 @@ class CanKind(Endpoint):
             imp.stamp_ns = now = until - imp.half_ns
             for fid, data, ext in imp.release("to_client", until):
                 bus.send_now(fid, data, bool(ext))
-        for fid, payload in due:
-            bus.send(fid, payload)
+        self.send_due(due)
         if bus.failure is not None:
             raise EndpointError(bus.failure)
         arrived = bus.drain()
@@ -317,14 +291,30 @@ class CanKind(Endpoint):
                 except (can.CanError, OSError):
                     imp.counters["babble_errors"] = imp.counters.get("babble_errors", 0) + 1
 
+    def send_due(self, frames: list[tuple[int, bytes]], deadline_ns: int | None = None) -> None:
+        """Send the station's due cyclic frames.
+
+        :param deadline_ns: the split mode: the deadline of the cycle that encoded them; the
+            ``can`` faults stamp them with it and first release what is due by then.
+        """
+        bus, imp = self.bus, self.impairer
+        assert bus is not None
+        if imp is not None and deadline_ns is not None:
+            until = deadline_ns + imp.half_ns
+            imp.stamp_ns = deadline_ns
+            for fid, data, ext in imp.release("to_client", until):
+                bus.send_now(fid, data, bool(ext))
+        for fid, payload in frames:
+            bus.send(fid, payload)
+
     def _impaired_rx(
         self, imp: CanImpairer, arrived: list[can.Message], until: int
     ) -> list[can.Message]:
         """Return the received frames after the ``to_bench`` faults (held ones first)."""
-        out = [_with_data(m, d) for _, d, m in imp.release("to_bench", until)]
+        out = [with_data(m, d) for _, d, m in imp.release("to_bench", until)]
         for m in arrived:
             for _, d, msg in imp.frame("to_bench", m.arbitration_id, bytes(m.data), None, m):
-                out.append(_with_data(msg, d))
+                out.append(with_data(msg, d))
         return out
 
     def _uds_send(self, resp: bytes, now: int) -> None:
@@ -372,16 +362,6 @@ class CanKind(Endpoint):
             self._babbler = None
         if self.bus is not None:
             self.bus.close()
-
-
-def _with_data(msg: can.Message, data: bytes) -> can.Message:
-    """``msg`` with its payload replaced (a fault changed it), or ``msg`` itself."""
-    if bytes(msg.data) == data:
-        return msg
-    return can.Message(
-        timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, data=data, dlc=len(data),
-        is_extended_id=msg.is_extended_id, channel=msg.channel,
-    )  # fmt: skip
 
 
 def make(ctx: EndpointContext) -> CanKind:

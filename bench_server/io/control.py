@@ -156,6 +156,12 @@ class ControlKind(Endpoint):
 
     async def handle(self, req: Request) -> dict[str, Any]:
         """Queue a request for the cycle and wait for its result."""
+        remote = self._ctx.remote
+        if remote is not None:  # the split mode: the cycle applies it in its process
+            if isinstance(req, CommFault | CommClear):  # the fault layer is here
+                self._comm(req, self._ctx.station)
+            applied = None if isinstance(req, Status | Stop | CommFault | CommClear) else req
+            return await remote.full_status(applied)  # type: ignore[no-any-return]
         if isinstance(req, Status | Stop):  # the control server stops us after replying
             return self._ctx.full_status()
         fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()

@@ -102,6 +102,9 @@ class EndpointContext:
         cycle that runs late to catch up takes in only what had arrived in its own period.
     :attr opened: the endpoints opened so far, by name (a later kind may use an earlier one).
     :attr timing_log: the run's timing log (None: none), where the event log goes beside it.
+    :attr remote: the cycle in another process (the split mode; None: the station is here),
+        with ``async full_status(req)``: apply a control request there (None: none), then
+        return the whole ``status`` reply.
     """
 
     cfg: BenchConfig
@@ -113,6 +116,7 @@ class EndpointContext:
     due: Callable[[], float | None] = lambda: None
     opened: dict[str, Endpoint] = field(default_factory=dict)
     timing_log: str | None = None
+    remote: Any = None
 
 
 #: endpoint kinds in the order they are opened and drained: name -> module with ``make(ctx)``

@@ -162,7 +162,8 @@ def test_malformed_isotp_is_ignored(data: bytes) -> None:
 def test_a_failing_listener_stops_the_server(tmp_path) -> None:
     channel = f"dead-{uuid.uuid4().hex}"
     off = {"telemetry.enabled": (False, "t"), "control.enabled": (False, "t"),
-           "modbus.port": (0, "t"), "opcua.enabled": (False, "t")}  # fmt: skip
+           "modbus.port": (0, "t"), "opcua.enabled": (False, "t"),
+           "runtime.processes": ("single", "t")}  # fmt: skip
     cfg = load_config(
         None, {"can.channel": (channel, "t"), "socketcand.enabled": (False, "t"), **off}
     )
@@ -205,7 +206,9 @@ def test_burst_of_10000_frames_per_second(tmp_path) -> None:
     cfg = load_config(None, {"can.channel": (channel, "t"), "telemetry.enabled": (False, "t"),
                              "control.endpoint": (control, "t"), "socketcand.enabled": (False, "t"),
                              "can.rx_queue_frames": (64, "t"), "modbus.port": (0, "t"),
-                             "opcua.enabled": (False, "t")})  # fmt: skip
+                             "opcua.enabled": (False, "t"),
+                             # the tester's virtual bus is in this process: so is the server's
+                             "runtime.processes": ("single", "t")})  # fmt: skip
     status: dict = {}
     during: list[int] = []  # executed cycles before, during and at the end of the burst
 

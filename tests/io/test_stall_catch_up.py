@@ -19,7 +19,7 @@ from bench_server.app import run_server
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
 from bench_server.config.station import build_matrix
-from bench_server.io.can_endpoint import split_due
+from bench_server.io.can_frames import split_due
 from bench_server.io.can_matrix import encode_command
 from bench_server.plant.kernel import FastBench
 

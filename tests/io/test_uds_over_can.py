@@ -152,6 +152,7 @@ def test_udsoncan_client_over_isotp(tmp_path) -> None:
         None,
         {
             "can.channel": (channel, "test"),
+            "runtime.processes": ("single", "test"),  # the tester's virtual bus is here
             "control.endpoint": (control, "test"),
             "telemetry.enabled": (False, "test"),
             "modbus.port": (0, "test"),
