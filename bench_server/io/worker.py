@@ -213,7 +213,12 @@ class EndpointProcess:
         """Open the endpoints, report ready, run until SIGTERM, close, report the end."""
         loop = asyncio.get_running_loop()
         self.done = done = loop.create_future()
-        loop.add_signal_handler(signal.SIGTERM, lambda: done.done() or done.set_result(None))
+
+        def end() -> None:
+            if not done.done():
+                done.set_result(None)
+
+        loop.add_signal_handler(signal.SIGTERM, end)
         cfg, spec = self.cfg, self.spec
         n = spec["restart"]
         log = spec["timing_log"]
