@@ -103,6 +103,15 @@ def _cmd_bench_faults(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_can_encode(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import can_encode
+
+    if args.cycles < 1 or args.repeat < 1:
+        raise ConfigError("command line", "--cycles/--repeat", "must be positive integers")
+    _emit(can_encode.run(args.cycles, args.repeat), args.json)
+    return 0
+
+
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``bench`` and its sub-commands."""
     bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
@@ -154,3 +163,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     fb.add_argument("--requests", type=int, default=2000, help="Modbus requests of the loss phase")
     fb.add_argument("--can-s", type=float, default=8.0, help="seconds of each CAN phase")
     fb.set_defaults(func=_cmd_bench_faults)
+    ce = bench_sub.add_parser("can-encode", help="us per CanMatrix.due(): compiled vs cantools")
+    common(ce, config=False, out=False)
+    ce.add_argument("--cycles", type=int, default=2000, help="due() calls per run (10 ms apart)")
+    ce.add_argument("--repeat", type=int, default=7, help="runs (median reported)")
+    ce.set_defaults(func=_cmd_bench_can_encode)

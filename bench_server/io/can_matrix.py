@@ -33,6 +33,7 @@ from bench_server.io.can_e2e import (
     field_bits,
     resolve,
 )
+from bench_server.io.can_pack import CantoolsPacker, Packer, compile_packer
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Mapping
@@ -62,6 +63,8 @@ class _Rx:
 class _Tx:
     msg: Any
     period_s: float
+    packer: Packer
+    signals: list[tuple[str, Any]]
     counter: int = 0
     next_t: float = 0.0
 
@@ -134,13 +137,18 @@ class CanMatrix:
         for msg, _sig in self.rx_map.values():
             self._rx.setdefault(msg.frame_id, _Rx(msg, self._period(msg)))
             self.e2e(msg)
+        tx_signals: dict[int, list[tuple[str, Any]]] = {}
+        for name, (msg, sig) in self.tx_map.items():
+            tx_signals.setdefault(msg.frame_id, []).append((name, sig))
         self._tx: dict[int, _Tx] = {}
         for msg, _sig in self.tx_map.values():
-            self._tx.setdefault(msg.frame_id, _Tx(msg, self._period(msg)))
+            if msg.frame_id in self._tx:
+                continue
+            counter = self.counter_signal if self._has_counter(msg) else None
+            signals = tx_signals[msg.frame_id]
+            packer = compile_packer(msg, signals, counter, COUNTER_MODULO)
+            self._tx[msg.frame_id] = _Tx(msg, self._period(msg), packer, signals)
             self.e2e(msg)
-        self._tx_signals: dict[int, list[tuple[str, Any]]] = {}
-        for name, (msg, sig) in self.tx_map.items():
-            self._tx_signals.setdefault(msg.frame_id, []).append((name, sig))
 
     def _resolve(self, name: str, ref: str) -> tuple[Any, Any]:
         msg_name, _, sig_name = ref.partition(".")
@@ -186,6 +194,16 @@ class CanMatrix:
             bits = field_bits(sig.start, sig.length, sig.byte_order) if sig is not None else ()
             out[msg.frame_id] = (e2e, bits)
         return out
+
+    @property
+    def packers(self) -> dict[str, Packer]:
+        """The encoder of each transmit message, by message name."""
+        return {tx.msg.name: tx.packer for tx in self._tx.values()}
+
+    def use_cantools(self) -> None:
+        """Encode every transmit message with cantools from now on (benchmarks, comparisons)."""
+        for tx in self._tx.values():
+            tx.packer = CantoolsPacker(tx.msg, tx.signals, tx.packer.counter_signal)
 
     def _has_counter(self, msg: Any) -> bool:
         return any(s.name == self.counter_signal for s in msg.signals)
@@ -262,19 +280,10 @@ class CanMatrix:
             if t_s + 1e-9 < tx.next_t:
                 continue
             tx.next_t = max(tx.next_t + tx.period_s, t_s)  # keep the grid, do not burst
-            data: dict[str, float] = {s.name: 0 for s in tx.msg.signals}
-            for name, sig in self._tx_signals[fid]:
-                v = value(name)
-                lo, hi = sig.minimum, sig.maximum
-                if lo is not None:
-                    v = max(lo, v)
-                if hi is not None:
-                    v = min(hi, v)
-                data[sig.name] = v
-            if self._has_counter(tx.msg):
-                data[self.counter_signal] = tx.counter
+            packer = tx.packer
+            payload = packer.pack(value, tx.counter)
+            if packer.counter_signal is not None:
                 tx.counter = (tx.counter + 1) % COUNTER_MODULO
-            payload = bytes(tx.msg.encode(data, strict=False))
             e2e = self.e2e(tx.msg)
             if e2e.checked:
                 payload = e2e.protect(payload, fid)
