@@ -4,9 +4,10 @@ The default configuration's matrix is built twice, once left with its precompile
 (:mod:`bench_server.io.can_pack`) and once switched to cantools (``use_cantools``).  Each run
 calls ``due()`` ``cycles`` times at 10 ms steps, so every call sends the three 10 ms status
 frames and every tenth also ``TCU_Status``, E2E protection included; the values are a varying
-set of TCU status values.  The median over ``repeat`` runs is reported, per call and per
-frame, together with the frames of both paths compared byte for byte, and per message the
-packing alone (compiled, cantools) and the E2E protection alone.
+set of TCU status values.  The runs of the two alternate, so that both see the same load of
+the machine; the median over ``repeat`` runs is reported, per call and per frame, together
+with the frames of both paths compared byte for byte, and per message the packing alone
+(compiled, cantools) and the E2E protection alone.
 """
 
 from __future__ import annotations
@@ -35,18 +36,28 @@ def _values(matrix: CanMatrix, k: int) -> dict[str, float]:
     return {name: ((k * 37 + i * 11) % 200 - 20) * 0.731 for i, name in enumerate(matrix.tx_map)}
 
 
-def _time(matrix: CanMatrix, inputs: list[dict[str, float]], repeat: int) -> tuple[float, int]:
-    """Return the median ns per ``due()`` call over ``repeat`` runs and the frames of a run."""
-    runs, frames = [], 0
-    for r in range(repeat + 1):  # the first run is a warm-up
+def _once(matrix: CanMatrix, inputs: list[dict[str, float]], t_base: float) -> tuple[float, int]:
+    """Return the ns per ``due()`` call of one run from ``t_base`` and the frames it sent."""
+    frames = 0
+    t0 = time.perf_counter_ns()
+    for k, vals in enumerate(inputs):
+        frames += len(matrix.due(t_base + k * PERIOD_S, vals.__getitem__))
+    return (time.perf_counter_ns() - t0) / len(inputs), frames
+
+
+def _time(
+    old: CanMatrix, new: CanMatrix, inputs: list[dict[str, float]], repeat: int
+) -> tuple[float, float, int]:
+    """Return the median ns per call of ``old`` and ``new``, runs interleaved, and the frames."""
+    runs_old, runs_new, frames = [], [], 0
+    for r in range(repeat + 1):  # the first pair of runs is a warm-up
         t_base = r * len(inputs) * PERIOD_S
-        frames = 0
-        t0 = time.perf_counter_ns()
-        for k, vals in enumerate(inputs):
-            frames += len(matrix.due(t_base + k * PERIOD_S, vals.__getitem__))
+        ns_old, frames = _once(old, inputs, t_base)
+        ns_new, _ = _once(new, inputs, t_base)
         if r:
-            runs.append((time.perf_counter_ns() - t0) / len(inputs))
-    return statistics.median(runs), frames
+            runs_old.append(ns_old)
+            runs_new.append(ns_new)
+    return statistics.median(runs_old), statistics.median(runs_new), frames
 
 
 def _per_frame(new: CanMatrix, old: CanMatrix, n: int, repeat: int) -> dict[str, Any]:
@@ -90,8 +101,7 @@ def run(cycles: int = 2000, repeat: int = 7) -> dict[str, Any]:
     )
     new, old = build_matrix(cfg, params, None), build_matrix(cfg, params, None)  # fresh grids
     old.use_cantools()
-    ns_old, frames = _time(old, inputs, repeat)
-    ns_new, _ = _time(new, inputs, repeat)
+    ns_old, ns_new, frames = _time(old, new, inputs, repeat)
     per_call = frames / cycles
     return {
         "python": sys.version.split()[0],

@@ -274,7 +274,11 @@ class CanMatrix:
         }
 
     def due(self, t_s: float, value: Callable[[str], float]) -> list[tuple[int, bytes]]:
-        """Encode the transmit messages whose cycle has come; ``value(name)`` gives values."""
+        """Encode the transmit messages whose cycle has come; ``value(name)`` gives values.
+
+        Each message is packed by the packer chosen for it at start-up
+        (:func:`~bench_server.io.can_pack.compile_packer`), then E2E-protected.
+        """
         out = []
         for fid, tx in self._tx.items():
             if t_s + 1e-9 < tx.next_t:
