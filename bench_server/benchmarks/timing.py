@@ -4,7 +4,14 @@ The full server loop runs in this process (plant stepping, telemetry to a subscr
 second process, control socket), while Debian's ``cyclictest`` (rt-tests) runs alongside at
 the same period and policy.  Both report wake-up latency = actual wake - absolute deadline.
 Absolute numbers move between runs and machines (docs/timing.md); the ratio within one run is
-the figure of merit: goal ``ratio_p99 <= 1.5`` and ``ratio_p999 <= 2``.
+the figure of merit.  ``goals`` says which of these benchmarks a run met (never test
+thresholds): ``ratio_p99 <= 1``, ``ratio_p999 <= 1.5``, ``exec_p99_us <= 150`` and no more
+overruns than cyclictest's late wake-ups.
+
+``Setup`` chooses what runs beside the cycle: ``load`` ``none`` (the telemetry subscriber) or
+``full`` (:mod:`bench_server.benchmarks.load`: Modbus, OPC UA and UDS clients as well, from
+the moment the server is ready to the end), and ``runtime.processes``.  ``--alone`` is
+:mod:`bench_server.benchmarks.timing_alone`.
 
 Like with like: after a stall cyclictest skips the periods it missed, while the server runs
 them back to back to catch up (``runtime.max_catch_up``).  The ratios therefore compare the
@@ -24,10 +31,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from bench_server.benchmarks import load
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -36,6 +46,19 @@ if TYPE_CHECKING:
     from bench_server.plant.bench import BenchParams
 
 FIFO_PRIORITY = 80
+#: the bucket of cyclictest's histogram overflows (past ``-h 20000``: counted as very late)
+OVERFLOW_US = 10**9
+#: goals (benchmarks, never test thresholds): in one run under load, and the server alone
+GOALS_UNDER_LOAD = {"ratio_p99": 1.0, "ratio_p999": 1.5, "exec_p99_us": 150.0}
+GOALS_ALONE = {"ratio_p99": 1.5, "exec_p99_us": 150.0}
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What runs beside the cycle: the client load and the process layout."""
+
+    load: str = "none"  #: ``none`` (the telemetry subscriber) or ``full`` (:mod:`.load`)
+    processes: str = "split"  #: ``runtime.processes``: ``split`` or ``single``
 
 
 def histogram_stats(
@@ -83,39 +106,30 @@ def parse_cyclictest(text: str, period_us: float) -> dict[str, Any]:
             if int(count):
                 counts[int(bucket)] = int(count)
     if overflow:
-        counts[10**9] = overflow  # beyond the histogram: counted as very late
+        counts[OVERFLOW_US] = overflow  # beyond the histogram: counted as very late
     stats = histogram_stats(counts, max_us, period_us)
     stats["histogram_overflows"] = overflow
     return stats
 
 
-def _subscriber(endpoint: str, seconds: float) -> subprocess.Popen[str]:
-    code = (
-        "import sys, time, zmq\n"
-        "s = zmq.Context().socket(zmq.SUB); s.setsockopt(zmq.SUBSCRIBE, b'')\n"
-        "s.connect(sys.argv[1])\n"
-        "end = time.monotonic() + float(sys.argv[2]); n = 0\n"
-        "while time.monotonic() < end:\n"
-        "    if s.poll(100): s.recv_multipart(); n += 1\n"
-        "print(n)\n"
-    )
-    return subprocess.Popen(
-        [sys.executable, "-c", code, endpoint, str(seconds)], stdout=subprocess.PIPE, text=True
-    )
+def run(
+    cfg: BenchConfig, params: BenchParams, seconds: float, sched: str, how: Setup = Setup()
+) -> dict[str, Any]:
+    """Run server and cyclictest side by side for ``seconds``; return the comparison.
 
-
-def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> dict[str, Any]:
-    """Run server and cyclictest side by side for ``seconds``; return the comparison."""
+    :param how: the client load and the process layout (:class:`Setup`).
+    """
     from bench_server.app import run_server
-    from bench_server.runtime.timing_log import percentiles_us, read_log
+    from bench_server.runtime.timing_log import read_log
 
     period_us = params.cycle_s * 1e6
     fifo = sched == "fifo"
     rt = cfg.runtime.realtime.model_copy(update={"fifo_priority": FIFO_PRIORITY if fifo else 0})
     port = _free_port()
+    runtime = cfg.runtime.model_copy(update={"realtime": rt, "processes": how.processes})
     cfg = cfg.model_copy(
         update={
-            "runtime": cfg.runtime.model_copy(update={"realtime": rt}),
+            "runtime": runtime,
             "telemetry": cfg.telemetry.model_copy(
                 update={"enabled": True, "endpoint": f"tcp://127.0.0.1:{port}"}
             ),
@@ -127,36 +141,59 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
         }
     )
     notes: list[str] = []
-    cyclic = shutil.which("cyclictest")
-    cycles = round(seconds / params.cycle_s)
-    if cyclic is None:
-        notes.append("cyclictest not found (install rt-tests): comparison skipped")
-    else:
-        argv = [cyclic, "-q", "-i", str(round(period_us)), "-l", str(cycles), "-h", "20000"]
-        if fifo:
-            argv += ["-p", str(FIFO_PRIORITY), "--policy=fifo"]
-        else:
-            argv += ["--policy=other"]
-        if cfg.runtime.realtime.mlock:
-            argv.append("-m")
+    argv = cyclictest_argv(period_us, seconds, sched, cfg.runtime.realtime.mlock, notes)
     procs: list[subprocess.Popen[str]] = []
+    generators = load.prepare(how.load)  # they import while the server starts
 
-    def start_cyclictest(_endpoints: dict[str, str]) -> None:
-        # when the server is ready: both measure the same seconds
-        procs.append(
-            subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        )
+    def start_clients(endpoints: dict[str, str]) -> None:
+        # when the server is ready, before its first cycle: both measure the same seconds,
+        # under the load
+        load.warm(generators)
+        if argv is not None:
+            procs.append(
+                subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            )
+        load.go(generators, endpoints, time.monotonic() + seconds)
 
-    sub = _subscriber(f"tcp://127.0.0.1:{port}", seconds + 15.0)
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "timing.bstl")
         options: dict[str, Any] = {}
-        result = run_server(
-            cfg, params, log, seconds, options.update,
-            ready=start_cyclictest if cyclic is not None else None,
-        )  # fmt: skip
+        try:
+            result = run_server(cfg, params, log, seconds, options.update, ready=start_clients)
+        except BaseException:
+            for proc in [*procs, *generators.values()]:
+                proc.kill()
+            raise
         ct_proc = procs[0] if procs else None
         header, recs = read_log(log)
+    clients = load.collect(generators)
+    server, woken = server_stats(header, recs)
+    server["telemetry_sent"] = result.summary["telemetry_sent"]
+    server["telemetry_drops"] = result.summary["telemetry_drops"]
+    out: dict[str, Any] = {
+        "sched": sched,
+        "processes": how.processes,
+        "load": {"level": how.load, **clients},
+        "seconds": seconds,
+        "period_us": period_us,
+        "server": server,
+    }
+    if fifo and not options.get("sched_fifo", {}).get("effective"):
+        notes.append("SCHED_FIFO not permitted for the server: it ran under SCHED_OTHER")
+    if ct_proc is not None:
+        compare(out, woken, finish_cyclictest(ct_proc, seconds, period_us, notes), notes)
+    out["goals"] = goals(out, alone=False)
+    out["options"] = options
+    out["notes"] = notes
+    out["exit_code"] = result.exit_code
+    out["machine"] = machine()
+    return out
+
+
+def server_stats(header: Any, recs: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Return the server's figures from its timing log, and those of its timer wake-ups."""
+    from bench_server.runtime.timing_log import percentiles_us
+
     lat = percentiles_us(recs["latency_ns"])
     # a cycle that ran back to back after an overrun (catch-up) was not woken by the timer;
     # cyclictest skips missed periods instead, so the ratios compare the timer's wake-ups only
@@ -174,44 +211,92 @@ def run(cfg: BenchConfig, params: BenchParams, seconds: float, sched: str) -> di
         "timer_wakes": {k: woken[k] for k in ("p50_us", "p99_us", "p999_us", "max_us")},
         "cycles": int(recs.size),
         "exec_p99_us": percentiles_us(recs["exec_ns"])["p99_us"],
-        "telemetry_sent": result.summary["telemetry_sent"],
-        "telemetry_drops": result.summary["telemetry_drops"],
     }
-    sub.terminate()
-    out: dict[str, Any] = {
-        "sched": sched,
-        "seconds": seconds,
-        "period_us": period_us,
-        "server": server,
+    return server, woken
+
+
+def cyclictest_argv(
+    period_us: float, seconds: float, sched: str, mlock: bool, notes: list[str]
+) -> list[str] | None:
+    """Return cyclictest's command line for ``seconds`` at the period, None without it."""
+    cyclic = shutil.which("cyclictest")
+    if cyclic is None:
+        notes.append("cyclictest not found (install rt-tests): comparison skipped")
+        return None
+    cycles = round(seconds / (period_us / 1e6))
+    argv = [cyclic, "-q", "-i", str(round(period_us)), "-l", str(cycles), "-h", "20000"]
+    if sched == "fifo":
+        argv += ["-p", str(FIFO_PRIORITY), "--policy=fifo"]
+    else:
+        argv += ["--policy=other"]
+    if mlock:
+        argv.append("-m")
+    return argv
+
+
+def finish_cyclictest(
+    proc: subprocess.Popen[str], seconds: float, period_us: float, notes: list[str]
+) -> dict[str, Any] | None:
+    """Wait for cyclictest; return its figures (None when it failed, said in ``notes``)."""
+    try:
+        text, err = proc.communicate(timeout=seconds + 30.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        text, err = proc.communicate()
+    if proc.returncode != 0:
+        notes.append(f"cyclictest failed ({proc.returncode}): {err.strip()[:200]}")
+        return None
+    return parse_cyclictest(text, period_us)
+
+
+def compare(
+    out: dict[str, Any], woken: dict[str, Any], ct: dict[str, Any] | None, notes: list[str]
+) -> None:
+    """Put cyclictest's figures, the ratios and the late cycles side by side into ``out``."""
+    server = out["server"]
+    if ct is None:
+        return
+    out["cyclictest"] = ct
+
+    def known(v: float | None) -> bool:  # past the histogram's end: no number to divide by
+        return bool(v) and v is not None and v < OVERFLOW_US
+
+    if known(ct["p99_us"]) and woken["p99_us"] is not None:
+        out["ratio_p99"] = woken["p99_us"] / max(ct["p99_us"], 1.0)
+    if known(ct["p999_us"]) and woken["p999_us"] is not None:
+        out["ratio_p999"] = woken["p999_us"] / max(ct["p999_us"], 1.0)
+    if known(ct["p99_us"]) and server["p99_us"] is not None:  # every cycle, caught up too
+        out["ratio_p99_all_cycles"] = server["p99_us"] / max(ct["p99_us"], 1.0)
+    if not (known(ct["p99_us"]) and known(ct["p999_us"])):
+        notes.append("a cyclictest percentile is past its 20 ms histogram: that ratio is left out")
+    out["late_cycles"] = {
+        "server_overruns": server["overruns"],
+        "server_late_over_period": server["late_over_period"],
+        "cyclictest_overruns": ct["overruns"],
     }
-    if fifo and not options.get("sched_fifo", {}).get("effective"):
-        notes.append("SCHED_FIFO not permitted for the server: it ran under SCHED_OTHER")
-    if ct_proc is not None:
-        try:
-            text, err = ct_proc.communicate(timeout=seconds + 30.0)
-        except subprocess.TimeoutExpired:
-            ct_proc.kill()
-            text, err = ct_proc.communicate()
-        if ct_proc.returncode != 0:
-            notes.append(f"cyclictest failed ({ct_proc.returncode}): {err.strip()[:200]}")
-        else:
-            ct = parse_cyclictest(text, period_us)
-            out["cyclictest"] = ct
-            if ct["p99_us"] and woken["p99_us"] is not None:
-                out["ratio_p99"] = woken["p99_us"] / max(ct["p99_us"], 1.0)
-            if ct["p999_us"] and woken["p999_us"] is not None:
-                out["ratio_p999"] = woken["p999_us"] / max(ct["p999_us"], 1.0)
-            if ct["p99_us"] and server["p99_us"] is not None:  # every cycle, caught up too
-                out["ratio_p99_all_cycles"] = server["p99_us"] / max(ct["p99_us"], 1.0)
-    out["options"] = options
-    out["notes"] = notes
-    out["exit_code"] = result.exit_code
-    out["machine"] = {
+
+
+def goals(out: dict[str, Any], alone: bool) -> dict[str, bool | None]:
+    """Return which goals the run met (None: not measured, e.g. without cyclictest)."""
+    limits = GOALS_ALONE if alone else GOALS_UNDER_LOAD
+    res: dict[str, bool | None] = {}
+    for key, limit in limits.items():
+        v = out["server"].get(key) if key == "exec_p99_us" else out.get(key)
+        res[f"{key} <= {limit:g}"] = None if v is None else bool(v <= limit)
+    late = out.get("late_cycles")
+    res["overruns <= cyclictest late"] = (
+        None if late is None else bool(late["server_overruns"] <= late["cyclictest_overruns"])
+    )
+    return res
+
+
+def machine() -> dict[str, Any]:
+    """CPUs, Python, time of the run."""
+    return {
         "cpus": os.cpu_count(),
         "python": sys.version.split()[0],
         "time": time.strftime("%Y-%m-%d %H:%M"),
     }
-    return out
 
 
 def caught_up_mask(overrun: NDArray[np.bool_], skipped: NDArray[Any]) -> NDArray[np.bool_]:

@@ -61,15 +61,25 @@ def _cmd_bench_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_timing(args: argparse.Namespace) -> int:
-    from bench_server.benchmarks import timing
+    from bench_server.benchmarks import timing, timing_alone
     from bench_server.config.plant import load_bench_params
 
     if not (args.seconds > 0.0 and math.isfinite(args.seconds)):
         raise ConfigError("command line", "--seconds", "must be positive")
-    cfg = load_config(args.config)
-    params = load_bench_params(cfg, args.config)
+    if args.alone and (args.load != "none" or args.config):
+        raise ConfigError("command line", "--alone", "runs the defaults, no --load, no --config")
     scheds = ["other", "fifo"] if args.sched == "both" else [args.sched]
-    runs = [timing.run(cfg, params, args.seconds, s) for s in scheds]
+    layouts = ["split", "single"] if args.processes == "both" else [args.processes]
+    if args.alone:
+        runs = [timing_alone.run(args.seconds, s, p) for p in layouts for s in scheds]
+    else:
+        cfg = load_config(args.config)
+        params = load_bench_params(cfg, args.config)
+        runs = [
+            timing.run(cfg, params, args.seconds, s, timing.Setup(args.load, p))
+            for p in layouts
+            for s in scheds
+        ]
     _emit(runs[0] if len(runs) == 1 else {"runs": runs}, args.json)
     return 0
 
@@ -131,6 +141,18 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     tb.add_argument(
         "--sched", choices=["other", "fifo", "both"], default="other", help="scheduling class"
     )
+    tb.add_argument(
+        "--load", choices=["none", "full"], default="none",
+        help="clients during the run: none (telemetry only) or full (Modbus, OPC UA, UDS too)",
+    )  # fmt: skip
+    tb.add_argument(
+        "--processes", choices=["split", "single", "both"], default="split",
+        help="runtime.processes: the cycle in its own process, or all on one loop",
+    )  # fmt: skip
+    tb.add_argument(
+        "--alone", action="store_true",
+        help="bench-server run alone with its defaults, then cyclictest alone",
+    )  # fmt: skip
     tb.set_defaults(func=_cmd_bench_timing)
     cb = bench_sub.add_parser(
         "can", help="UDS latency, TX jitter, frame rate (virtual, socketcand)"

@@ -305,7 +305,7 @@ class OpcUaKind(FieldbusKind):
                 u = urlparse(self._cfg.endpoint)
                 host = u.hostname or "127.0.0.1"
                 self.proxy = await put_in_front(
-                    self._faults, "opcua", host, u.port or 4840, 0, serve=False
+                    self._faults, "opcua", host, 4840 if u.port is None else u.port, 0, serve=False
                 )
                 netloc = f"[{host}]" if ":" in host else host
                 self.server.url = u._replace(netloc=f"{netloc}:{self.proxy.port}").geturl()
