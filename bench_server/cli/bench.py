@@ -103,6 +103,23 @@ def _cmd_bench_faults(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_soak(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import soak
+
+    if not (args.minutes > 0.0 and math.isfinite(args.minutes)) or args.clients < 0:
+        raise ConfigError("command line", "--minutes/--clients", "must be positive")
+    if not (0.0 < args.rate_hz <= 1000.0) or not (1 <= args.registers <= 125):
+        raise ConfigError("command line", "--rate-hz/--registers", "need (0, 1000] and 1..125")
+    if args.log_max_bytes < 4096 or args.log_keep < 0:
+        raise ConfigError("command line", "--log-max-bytes/--log-keep", "need >= 4096 and >= 0")
+    res = soak.run(
+        args.minutes, args.clients, args.rate_hz, args.registers, args.log_max_bytes,
+        args.log_keep,
+    )  # fmt: skip
+    _emit(res, args.json)
+    return 0 if "error" not in res and res.get("server_exit_code") == 0 else 1
+
+
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``bench`` and its sub-commands."""
     bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
@@ -154,3 +171,16 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     fb.add_argument("--requests", type=int, default=2000, help="Modbus requests of the loss phase")
     fb.add_argument("--can-s", type=float, default=8.0, help="seconds of each CAN phase")
     fb.set_defaults(func=_cmd_bench_faults)
+    sk = bench_sub.add_parser(
+        "soak", help="server RSS over a long run under Modbus polling; timing log rotation"
+    )
+    common(sk, config=False, out=False)
+    sk.add_argument("--minutes", type=float, default=10.0, help="run length (min)")
+    sk.add_argument("--clients", type=int, default=5, help="Modbus/TCP polling clients")
+    sk.add_argument("--rate-hz", type=float, default=100.0, help="requests per client and s")
+    sk.add_argument("--registers", type=int, default=10, help="input registers per request")
+    sk.add_argument(
+        "--log-max-bytes", type=int, default=2 * 1024 * 1024, help="runtime.timing_log_max_bytes"
+    )
+    sk.add_argument("--log-keep", type=int, default=2, help="runtime.timing_log_keep")
+    sk.set_defaults(func=_cmd_bench_soak)

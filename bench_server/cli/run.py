@@ -142,10 +142,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_timing_report(args: argparse.Namespace) -> int:
-    from bench_server.runtime.timing_log import read_log, summary
+    from bench_server.runtime.timing_log import read_logs, summary
 
     try:
-        header, recs = read_log(args.log)
+        header, recs = read_logs(args.log)  # with its rotated files, oldest first
     except (OSError, ValueError) as err:
         raise ConfigError(str(args.log), "", str(err)) from err
     result = summary(header, recs)

@@ -78,6 +78,17 @@ class RuntimeConfig(_Model):
     timing_log: str | None = Field(
         "timing.bstl", description="per-cycle timing log (binary); null = none"
     )
+    timing_log_max_bytes: int | None = Field(
+        64 * 1024 * 1024,
+        ge=4096,
+        description="start a new timing log file before one exceeds this size; null = no limit",
+    )
+    timing_log_max_s: float | None = Field(
+        None, gt=0.0, description="start a new timing log file after this many s; null = none"
+    )
+    timing_log_keep: int = Field(
+        8, ge=0, le=10_000, description="rotated timing log files kept (.1 newest); the oldest go"
+    )
     realtime: RealtimeConfig = Field(RealtimeConfig(), description="real-time options")
 
 

@@ -19,6 +19,14 @@ File layout (little-endian)::
 The cycle only writes into a preallocated numpy buffer; full buffers go to a writer thread
 through a queue and come back empty, so the cycle never waits on the disk.  ``close()``
 writes the partial buffer, joins the writer and fsyncs: nothing recorded is lost on shutdown.
+
+The writer thread also keeps bounded statistics (:mod:`.timing_stats`), so
+:meth:`TimingLog.summary` needs no records in memory, and rotates the file (:class:`Rotation`),
+logrotate-style: when ``timing.bstl`` is full it becomes ``timing.bstl.1``, the former ``.1``
+becomes ``.2`` and so on; beyond ``keep`` rotated files the oldest is deleted.  Each file is a
+complete log with the same header (t0 stays the grid's, record indexes continue), so
+:func:`read_log` reads any one alone and :func:`read_logs` reads them all in order.  A file
+closed by rotation gets its own ``<file>.summary.json`` (renamed along with it).
 """
 
 from __future__ import annotations
@@ -29,11 +37,13 @@ import struct
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
 from bench_server.core.errors import BenchValueError
+from bench_server.runtime.timing_files import rotated_files, shift, summary_path
+from bench_server.runtime.timing_stats import StreamStats
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -66,16 +76,44 @@ class LogHeader:
     t0_unix_ns: int
 
 
+@dataclass(frozen=True, slots=True)
+class Rotation:
+    """When the writer starts a new file, and how many old ones it keeps.
+
+    :param max_bytes: rotate before a file would exceed this size (header included);
+        ``None``: no size limit.
+    :param max_s: rotate when a record's deadline is this long after the file's first one;
+        ``None``: no time limit.
+    :param keep: rotated files kept (``.1`` newest ... ``.keep`` oldest); 0: none.
+    """
+
+    max_bytes: int | None = 64 * 1024 * 1024
+    max_s: float | None = None
+    keep: int = 8
+
+    def __post_init__(self) -> None:
+        """Refuse a limit no file can meet."""
+        if self.max_bytes is not None and self.max_bytes < HEADER.size + RECORD.itemsize:
+            raise BenchValueError(f"max_bytes {self.max_bytes} is below one record")
+        if self.max_s is not None and not self.max_s > 0.0:
+            raise BenchValueError(f"max_s must be positive, got {self.max_s}")
+        if self.keep < 0:
+            raise BenchValueError(f"keep must be >= 0, got {self.keep}")
+
+
 class TimingLog:
     """Collects cycle records and writes them in the background.
 
-    :param path: output file (created or truncated); ``None`` keeps records in memory only.
+    :param path: output file (created or truncated, and rotated files of an earlier run of
+        the same name deleted); ``None`` keeps no file.
     :param period_ns: cycle period, written to the header.
     :param t0_ns: start of the deadline grid (monotonic).
     :param t0_unix_ns: wall-clock time at ``t0_ns``.
     :param buffer_records: records per buffer.
     :param buffers: preallocated buffers in the pool.
-    :param keep: also keep all records in memory (for benchmarks and summaries).
+    :param keep: also keep all records in memory, for :meth:`records` (benchmarks, tests);
+        :meth:`summary` does not need them.
+    :param rotation: when to start a new file; ``None``: one file, unbounded.
     """
 
     def __init__(
@@ -86,7 +124,8 @@ class TimingLog:
         t0_unix_ns: int,
         buffer_records: int = 4096,
         buffers: int = 8,
-        keep: bool = True,
+        keep: bool = False,
+        rotation: Rotation | None = None,
     ) -> None:
         """Open the file, write the header, start the writer thread."""
         self.header = LogHeader(period_ns, t0_ns, t0_unix_ns)
@@ -99,18 +138,31 @@ class TimingLog:
         self._i = 0
         self.count = 0
         self.extra_buffers = 0
+        self.rotations = 0
         self._kept: list[NDArray[Any]] = []
         self._keep = keep
-        self._file = None
-        if path is not None:
-            self._file = Path(path).open("wb")  # noqa: SIM115 - closed in close()
-            self._file.write(
-                HEADER.pack(MAGIC, VERSION, RECORD.itemsize, period_ns, t0_ns, t0_unix_ns)
-            )
+        self._rotation = rotation
+        self._lock = threading.Lock()
+        self._stats = StreamStats(period_ns)
+        self._file_stats = StreamStats(period_ns)
+        self._path = None if path is None else Path(path)
+        self._file: BinaryIO | None = None
+        if self._path is not None:
+            for old in rotated_files(self._path):  # a former run's: not part of this one
+                old.unlink(missing_ok=True)
+                summary_path(old).unlink(missing_ok=True)
+            self._open()
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._writer, name="timing-log", daemon=True)
         self._thread.start()
         self._closed = False
+
+    def _open(self) -> None:
+        assert self._path is not None
+        self._file = f = self._path.open("wb")  # closed in close() or _rotate()
+        h = self.header
+        f.write(HEADER.pack(MAGIC, VERSION, RECORD.itemsize, h.period_ns, h.t0_ns, h.t0_unix_ns))
+        self._file_stats = StreamStats(h.period_ns)
 
     def append(
         self,
@@ -148,20 +200,84 @@ class TimingLog:
             if buf is None:
                 return
             try:
+                with self._lock:
+                    self._stats.add(buf)
                 if self._file is not None:
-                    self._file.write(buf.tobytes())
+                    self._write(buf)
                 if self._keep:
                     self._kept.append(buf.copy())
             except BaseException as err:  # the cycle must learn of it, not die of it
                 self.error = err
             self._free.put(buf)
 
+    def _room(self, recs: NDArray[Any]) -> int:
+        """Return how many of ``recs`` still go into the current file."""
+        rot, fs = self._rotation, self._file_stats
+        if rot is None:
+            return int(recs.size)
+        room = int(recs.size)
+        if rot.max_bytes is not None:
+            room = min(room, (rot.max_bytes - HEADER.size) // RECORD.itemsize - fs.cycles)
+        if rot.max_s is not None:
+            first = int(recs["deadline_ns"][0]) if fs.cycles == 0 else fs.first_deadline_ns
+            end = first + round(rot.max_s * 1e9)
+            room = min(room, int(np.searchsorted(recs["deadline_ns"], end, side="left")))
+        return room
+
+    def _write(self, recs: NDArray[Any]) -> None:
+        """Write ``recs`` to the file, rotating where a file is full."""
+        assert self._file is not None
+        while recs.size:
+            n = self._room(recs)
+            if n <= 0:
+                self._rotate()
+                continue
+            self._file.write(recs[:n].tobytes())
+            self._file_stats.add(recs[:n])
+            recs = recs[n:]
+
+    def _rotate(self) -> None:
+        """Close the full file, shift the rotated ones, delete the oldest, open a new one."""
+        assert self._file is not None
+        assert self._path is not None
+        assert self._rotation is not None
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        summ = self._file_stats.summary()
+        summ["first_index"] = self._file_stats.first_index
+        summ["last_index"] = self._file_stats.last_index
+        shift(self._path, self._rotation.keep, summ)
+        self.rotations += 1
+        self._open()
+
     def records(self) -> NDArray[Any]:
-        """All records so far (requires ``keep``; complete after :meth:`close`)."""
+        """All records so far (complete after :meth:`close`).
+
+        :raises RuntimeError: if the log was made without ``keep``.
+        """
+        if not self._keep:
+            raise RuntimeError("TimingLog.records() needs keep=True; use summary()")
         parts = [*self._kept]
         if not self._closed and self._i:
             parts.append(self._buf[: self._i].copy())
         return np.concatenate(parts) if parts else np.zeros(0, dtype=RECORD)
+
+    def summary(self) -> dict[str, Any]:
+        """Statistics of the records so far, as :func:`summary` gives.
+
+        Before :meth:`close`: those the writer has taken plus the partial buffer (a full one
+        still in the queue is not counted yet); after it, all of them.
+
+        Percentiles come from the writer's histograms (within 0.5 µs, see
+        :mod:`.timing_stats`), so no records need to be kept.
+        """
+        with self._lock:
+            if self._closed or not self._i:
+                return self._stats.summary()
+            stats = self._stats.copy()
+        stats.add(self._buf[: self._i].copy())
+        return stats.summary()
 
     def close(self) -> None:
         """Write what is left, stop the writer, flush and fsync (idempotent)."""
@@ -225,3 +341,18 @@ def summary(header: LogHeader, recs: NDArray[Any]) -> dict[str, Any]:
         "skipped": int(recs["skipped"].sum()),
         "late_over_1_period": int(np.count_nonzero(recs["latency_ns"] > header.period_ns)),
     }
+
+
+def read_logs(path: str | Path) -> tuple[LogHeader, NDArray[Any]]:
+    """Read a timing log and its rotated files (that still exist), oldest first, as one.
+
+    :raises ValueError: if a file is not a timing log, or belongs to another run (header).
+    """
+    header, recs = read_log(path)
+    parts = []
+    for p in rotated_files(path):
+        h, r = read_log(p)
+        if h != header:
+            raise BenchValueError(f"{p}: not of the same run as {path} (header {h})")
+        parts.append(r)
+    return header, np.concatenate([*parts, recs]) if parts else recs

@@ -23,7 +23,7 @@ def fill(log: TimingLog, n: int) -> None:
 
 def test_round_trip_over_many_buffers(tmp_path: Path) -> None:
     path = tmp_path / "t.bstl"
-    log = TimingLog(path, 1000, 123, 456, buffer_records=16, buffers=2)
+    log = TimingLog(path, 1000, 123, 456, buffer_records=16, buffers=2, keep=True)
     fill(log, 1000)
     log.close()
     log.close()  # idempotent
@@ -55,7 +55,7 @@ def test_not_a_log_is_refused(tmp_path: Path, content: bytes) -> None:
 
 
 def test_summary_counts(tmp_path: Path) -> None:
-    log = TimingLog(None, 1000, 0, 0)
+    log = TimingLog(None, 1000, 0, 0, keep=True)
     fill(log, 200)
     log.close()
     s = summary(log.header, log.records())
