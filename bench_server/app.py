@@ -30,7 +30,7 @@ from bench_server.runtime.clock import MonotonicClock
 from bench_server.runtime.cycle import CycleRunner, drive
 from bench_server.runtime.schedule import Schedule
 from bench_server.runtime.timerfd import open_timer
-from bench_server.runtime.timing_log import TimingLog, summary
+from bench_server.runtime.timing_log import Rotation, TimingLog
 from bench_server.station import Station
 
 if TYPE_CHECKING:
@@ -217,9 +217,11 @@ async def _serve(
                 round(cfg.runtime.phase_s * 1e9) % period,
                 cfg.runtime.max_catch_up,
             )
+            rc = cfg.runtime
             log = TimingLog(
                 timing_log, period, schedule.t0_ns,
                 time.time_ns() + (schedule.t0_ns - clock.now_ns()),
+                rotation=Rotation(rc.timing_log_max_bytes, rc.timing_log_max_s, rc.timing_log_keep),
             )  # fmt: skip
             run.runner = CycleRunner(
                 schedule, run.cycle, clock, log, applied.spin_margin_ns,
@@ -285,7 +287,7 @@ def _result(
 
     :param final: the endpoint process' last counters (the split mode; None: ``sup``'s).
     """
-    summ = summary(log.header, log.records())
+    summ = log.summary()
     telemetry = sup.get("telemetry")
     counts = telemetry.status() if telemetry is not None else None
     if final is not None:
