@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
     from bench_server.config.schema import BenchConfig
     from bench_server.plant.bench import BenchParams
-    from bench_server.runtime.split import CycleBridge
+    from bench_server.processes.bridge import CycleBridge
 
 
 @dataclass(frozen=True)
@@ -163,7 +163,7 @@ async def _serve(
     station = Station(station_parts(cfg, params, plant, config_path, matrix, image=True))
     bridge = None
     if cfg.runtime.processes == "split":  # before the real-time options: not inherited
-        from bench_server.runtime.split import CycleBridge
+        from bench_server.processes.bridge import CycleBridge
 
         bridge = CycleBridge(station, cfg, config_path, timing_log)
         try:

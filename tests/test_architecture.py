@@ -66,6 +66,9 @@ LAYER_RULES = [
     # io may name the configuration (its endpoint sections, the control request schemas)
     ("io", tuple(_BS + m for m in ("plant", "plc", "ecu", "runtime"))),
     ("station", tuple(_BS + m for m in ("io", "runtime", "config"))),
+    # processes joins the runtime and the endpoints (composition, like app); nothing below
+    # it may name it
+    *((pkg, (_BS + "processes", _BS + "app")) for pkg in ("plant", "plc", "ecu", "io", "runtime")),
 ]
 
 

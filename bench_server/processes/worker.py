@@ -1,8 +1,8 @@
 """The split mode, endpoint side: every endpoint in a process of its own, beside the cycle.
 
 :func:`main` is the endpoint process (started by
-:class:`~bench_server.runtime.split.CycleBridge`).  It opens the configured endpoints against
-a :class:`~bench_server.io.mirror.StationMirror` and then, on its event loop:
+:class:`~bench_server.processes.bridge.CycleBridge`).  It opens the configured endpoints against
+a :class:`~bench_server.processes.mirror.StationMirror` and then, on its event loop:
 
 * takes the cycle's messages as they come: ``tx`` (the due CAN frames, sent at once),
   ``out`` (the cycle's outputs: every endpoint *emits* them) and the replies to requests;
@@ -31,8 +31,8 @@ import zmq
 
 from bench_server.core.errors import BenchValueError, ConfigError
 from bench_server.io import endpoint
-from bench_server.io.mirror import StationMirror
 from bench_server.io.supervisor import Supervisor
+from bench_server.processes.mirror import StationMirror
 from bench_server.runtime.timerfd import open_timer
 
 if TYPE_CHECKING:

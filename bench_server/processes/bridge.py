@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 import zmq
 
 from bench_server.core.errors import ConfigError
-from bench_server.io.mirror import signals_of
+from bench_server.processes.mirror import signals_of
 from bench_server.runtime.seqlock import Seqlock
 
 if TYPE_CHECKING:
@@ -111,13 +111,13 @@ class CycleBridge:
         }  # fmt: skip
 
     def _spawn(self) -> None:
-        """Start ``python -m bench_server.io.worker`` with the spec on its stdin.
+        """Start ``python -m bench_server.processes.worker`` with the spec on its stdin.
 
         A fresh interpreter, not ``multiprocessing``: its ``spawn`` imports the caller's main
         module again, which a script without a ``__main__`` guard cannot take.
         """
         proc = subprocess.Popen(
-            [sys.executable, "-m", "bench_server.io.worker"], stdin=subprocess.PIPE
+            [sys.executable, "-m", "bench_server.processes.worker"], stdin=subprocess.PIPE
         )
         assert proc.stdin is not None
         with proc.stdin:

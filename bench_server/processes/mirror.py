@@ -86,7 +86,7 @@ class StationMirror:
 
     # -- what the cycle sent ---------------------------------------------------------------
     def update(self, msg: tuple[Any, ...]) -> None:
-        """Take one cycle's ``out`` message (see :mod:`bench_server.runtime.split`)."""
+        """Take one cycle's ``out`` message (see :mod:`bench_server.processes.bridge`)."""
         _, k, t_s, paused, last, audit, uds, sig, timing, unknown = msg[:10]
         self.k, self.t_s, self.paused, self.timing = k, t_s, paused, timing
         if last is not None:

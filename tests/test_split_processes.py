@@ -73,7 +73,7 @@ def _bridge(tmp_path: Path) -> object:
     from bench_server.config.plant import load_bench_params
     from bench_server.config.station import station_parts
     from bench_server.plant.kernel import FastBench
-    from bench_server.runtime.split import CycleBridge
+    from bench_server.processes.bridge import CycleBridge
     from bench_server.station import Station
 
     cfg = load_config(None)
@@ -83,7 +83,7 @@ def _bridge(tmp_path: Path) -> object:
 
 
 def test_a_full_queue_to_the_endpoints_drops_and_counts_never_blocks(tmp_path: Path) -> None:
-    from bench_server.runtime.split import DOWN_HWM
+    from bench_server.processes.bridge import DOWN_HWM
 
     bridge = _bridge(tmp_path)
     ctx = zmq.Context()
