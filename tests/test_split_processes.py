@@ -83,16 +83,12 @@ def _bridge(tmp_path: Path) -> object:
 
 
 def test_a_full_queue_to_the_endpoints_drops_and_counts_never_blocks(tmp_path: Path) -> None:
-    from bench_server.processes.bridge import DOWN_HWM
-
     bridge = _bridge(tmp_path)
-    ctx = zmq.Context()
-    peer = ctx.socket(zmq.PULL)  # an endpoint process that has stopped reading
-    peer.setsockopt(zmq.RCVHWM, 10)
-    peer.connect(bridge.spec()["down"])  # type: ignore[attr-defined]
+    bridge._ready = True  # type: ignore[attr-defined]  # an endpoint process that stopped reading
+    peer = bridge.peer  # type: ignore[attr-defined]
     try:
         st = bridge.station  # type: ignore[attr-defined]
-        n = 20 * DOWN_HWM
+        n = 12_000  # some 8 MB of messages: twice the queue
         for k in range(n):
             bridge.work(k, st.cycle, lambda: {})  # type: ignore[attr-defined]
         c = bridge.counters  # type: ignore[attr-defined]
@@ -100,14 +96,15 @@ def test_a_full_queue_to_the_endpoints_drops_and_counts_never_blocks(tmp_path: P
         assert c.sent + c.dropped >= n  # one "out" a cycle, plus "tx" when frames are due
         assert bridge.block.written == n  # type: ignore[attr-defined]  # the cycle ran on
         got = 0
-        while peer.poll(100):
-            msg = pickle.loads(peer.recv())
+        while True:
+            try:
+                msg = pickle.loads(peer.recv(1 << 20))
+            except BlockingIOError:
+                break
             assert msg[0] in ("tx", "out")
             got += 1
         assert got == c.sent
     finally:
-        peer.close(0)
-        ctx.term()
         bridge.close()  # type: ignore[attr-defined]
 
 
@@ -129,13 +126,16 @@ def _control(port: int, req: dict[str, object], timeout_ms: int = 3000) -> dict[
 
 def _status(port: int, deadline_s: float) -> dict[str, object]:
     end = time.monotonic() + deadline_s
-    while True:
+    while True:  # a (re)starting endpoint process answers once every endpoint is open
         try:
             rep = _control(port, {"cmd": "status"})
-            return rep["result"]  # type: ignore[return-value]
+            if rep["ok"]:
+                return rep["result"]  # type: ignore[return-value]
         except TimeoutError:
-            if time.monotonic() > end:
-                raise
+            pass
+        if time.monotonic() > end:
+            raise TimeoutError(f"no status within {deadline_s} s")
+        time.sleep(0.2)
 
 
 def _start(tmp_path: Path, duration: float, *extra: str) -> tuple[subprocess.Popen[str], int]:

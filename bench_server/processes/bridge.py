@@ -4,32 +4,35 @@ Between the two processes (``runtime.processes = "split"``):
 
 * the process image's values in shared memory (:class:`~bench_server.runtime.seqlock.Seqlock`),
   written once per cycle, read by the fieldbus servers without blocking the cycle;
-* ``down``, a ZeroMQ ``ipc://`` PUSH from the cycle: ``("tx", k, frames)`` the moment the due
-  CAN frames are encoded (the endpoint process sends them at once), then ``("out", k, ...)``
-  after the step (see :meth:`CycleBridge.work`), and replies to requests;
-* ``up``, a ZeroMQ ``ipc://`` PUSH from the endpoints: ``("in", commands)`` batches drained
-  just before each deadline, control requests, ``ready``, ``failed`` and ``final``.
+* a Unix ``SOCK_SEQPACKET`` socket pair (one message per send, both ways, each way bounded by
+  its socket buffer, :data:`QUEUE_BYTES`), pickled tuples on it:
 
-The cycle never waits for the endpoints: it takes what has arrived without blocking, and a
-message it cannot hand over (no endpoint process, or its queue full) is dropped and counted
-(``ipc.dropped``).  An endpoint process that dies is started again while the cycle runs on;
-its restarts are counted and reported.
+  - down, from the cycle: ``("tx", k, frames)`` the moment the due CAN frames are encoded
+    (the endpoint process sends them at once), then ``("out", k, ...)`` after the step (see
+    :meth:`CycleBridge.work`, replies to requests in it);
+  - up, from the endpoints: ``("in", commands)`` batches drained just before each deadline,
+    control requests, ``ready``, ``failed`` and ``final``.
+
+A socket pair, not ZeroMQ ``ipc://``: one system call a message and no I/O thread competing
+with the cycle for the CPU (a send cost 6.8 us against ZeroMQ's 10.5 us, and a message there
+and back 6.2 us against 43 us; docs/timing.md).  The cycle never waits for the endpoints: it
+takes what has arrived without blocking, and a message it cannot hand over (no endpoint
+process, or its queue full) is dropped and counted (``dropped``).  An endpoint process that
+dies is started again while the cycle runs on; its restarts are counted and reported.
 """
 
 from __future__ import annotations
 
 import contextlib
 import pickle
-import shutil
+import select
+import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
-
-import zmq
 
 from bench_server.core.errors import ConfigError
 from bench_server.processes.mirror import signals_of
@@ -41,8 +44,10 @@ if TYPE_CHECKING:
 
 #: most messages taken from the endpoints in one cycle (the rest wait for the next)
 MAX_IN_PER_CYCLE = 1000
-#: messages the cycle queues for the endpoint process before dropping
-DOWN_HWM = 2000
+#: bytes queued each way before a message is dropped (some 2 s of the cycle's messages)
+QUEUE_BYTES = 4 * 1024 * 1024
+#: the largest message (a status reply with every counter is some 10 kB)
+MAX_MESSAGE = 1024 * 1024
 #: longest wait for the endpoint process to open every endpoint
 READY_TIMEOUT_S = 60.0
 
@@ -71,19 +76,11 @@ class CycleBridge:
     def __init__(
         self, station: Station, cfg: BenchConfig, config_path: str | None, timing_log: str | None
     ) -> None:
-        """Bind the sockets and create the image block; no endpoint process yet."""
+        """Make the socket pair and the image block; no endpoint process yet."""
         self.station = station
         self.cfg, self.config_path, self.timing_log = cfg, config_path, timing_log
         self.counters = IpcCounters()
-        self._dir = tempfile.mkdtemp(prefix="bench-ipc-")
-        self._zmq = zmq.Context()
-        self.down = self._zmq.socket(zmq.PUSH)
-        self.down.setsockopt(zmq.SNDHWM, DOWN_HWM)
-        self.down.setsockopt(zmq.LINGER, 0)
-        self.down.bind(f"ipc://{self._dir}/down")
-        self.up = self._zmq.socket(zmq.PULL)
-        self.up.setsockopt(zmq.LINGER, 0)
-        self.up.bind(f"ipc://{self._dir}/up")
+        self.sock, self.peer = channel()
         image = station.image
         self.names: list[str] = list(image._names) if image is not None else []
         self.block = Seqlock(len(self.names)) if image is not None else None
@@ -99,13 +96,14 @@ class CycleBridge:
         self._status: Any = None
         self._starting: threading.Thread | None = None
         self._closing = False
+        self._ready = False  # nothing goes down before the endpoint process said ready
 
     # -- the endpoint process ----------------------------------------------------------
     def spec(self) -> dict[str, Any]:
         """Return what the endpoint process is started with."""
         return {
             "cfg": self.cfg, "config_path": self.config_path, "timing_log": self.timing_log,
-            "down": f"ipc://{self._dir}/down", "up": f"ipc://{self._dir}/up",
+            "fd": self.peer.fileno(),
             "block": self.block.name if self.block is not None else None, "names": self.names,
             "restart": self.counters.restarts, "grid": self.grid,
         }  # fmt: skip
@@ -117,12 +115,14 @@ class CycleBridge:
         module again, which a script without a ``__main__`` guard cannot take.
         """
         proc = subprocess.Popen(
-            [sys.executable, "-m", "bench_server.processes.worker"], stdin=subprocess.PIPE
-        )
+            [sys.executable, "-m", "bench_server.processes.worker"], stdin=subprocess.PIPE,
+            pass_fds=(self.peer.fileno(),),
+        )  # fmt: skip
         assert proc.stdin is not None
         with proc.stdin:
             proc.stdin.write(pickle.dumps(self.spec(), protocol=5))
         self.proc = proc
+        self.peer.close()  # the child's now: its end closes when the child ends
 
     def start(self) -> dict[str, str]:
         """Start the endpoint process and wait until every endpoint is open.
@@ -132,10 +132,14 @@ class CycleBridge:
         self._spawn()
         end = time.monotonic() + READY_TIMEOUT_S
         while time.monotonic() < end:
-            if self.up.poll(100):
-                msg = pickle.loads(self.up.recv())
+            if select.select([self.sock], [], [], 0.1)[0]:
+                raw = self.sock.recv(MAX_MESSAGE)
+                if not raw:
+                    continue  # the child ended: its exit code is asked next
+                msg = pickle.loads(raw)
                 if msg[0] == "ready":
                     self.options, self.endpoints = msg[1], msg[2]
+                    self._ready = True
                     return self.endpoints
                 if msg[0] == "failed":
                     with contextlib.suppress(subprocess.TimeoutExpired):
@@ -175,14 +179,20 @@ class CycleBridge:
             f"(restart {self.counters.restarts}); the cycle runs on",
             file=sys.stderr,
         )
+        self.sock.close()
+        self.sock, self.peer = channel()  # the old pair went with the dead process
+        self._ready = False
         self._starting = threading.Thread(target=self._spawn, name="endpoint-restart")
         self._starting.start()
 
     # -- one cycle -------------------------------------------------------------------------
     def _send(self, msg: tuple[Any, ...]) -> None:
+        if not self._ready:  # a restarting endpoint process: no backlog of old cycles
+            self.counters.dropped += 1
+            return
         try:
-            self.down.send(pickle.dumps(msg, protocol=5), zmq.NOBLOCK)
-        except zmq.Again:
+            self.sock.send(pickle.dumps(msg, protocol=5))
+        except OSError:  # full (BlockingIOError), or no endpoint process (a broken pipe)
             self.counters.dropped += 1
         else:
             self.counters.sent += 1
@@ -192,8 +202,10 @@ class CycleBridge:
         st = self.station
         for _ in range(MAX_IN_PER_CYCLE):
             try:
-                raw = self.up.recv(zmq.NOBLOCK)
-            except zmq.Again:
+                raw = self.sock.recv(MAX_MESSAGE)
+            except OSError:  # nothing waiting (BlockingIOError), or the peer is gone
+                return
+            if not raw:  # the endpoint process ended: watch() starts it again
                 return
             self.counters.received += 1
             msg = pickle.loads(raw)
@@ -210,6 +222,7 @@ class CycleBridge:
                 self.final = msg[1]
             elif kind == "ready":  # a restarted endpoint process is up
                 self.endpoints = msg[2]
+                self._ready = True
                 if self.grid is not None:
                     self._send(("grid", *self.grid))
             elif kind == "failed":
@@ -287,23 +300,34 @@ class CycleBridge:
             p.terminate()
             end = time.monotonic() + timeout_s
             while p.poll() is None and time.monotonic() < end:
-                if self.up.poll(50):
-                    with contextlib.suppress(Exception):
-                        msg = pickle.loads(self.up.recv())
-                        if msg[0] == "final":
-                            self.final = msg[1]
+                if select.select([self.sock], [], [], 0.05)[0]:
+                    self._final_from(self.sock.recv(MAX_MESSAGE))
             if p.poll() is None:
                 print("bench-server: the endpoint process did not stop; killed", file=sys.stderr)
                 p.kill()
                 p.wait()
-        while self.up.poll(0):  # a final message that came just before the exit
-            with contextlib.suppress(Exception):
-                msg = pickle.loads(self.up.recv())
-                if msg[0] == "final":
-                    self.final = msg[1]
-        self.down.close(0)
-        self.up.close(0)
-        self._zmq.term()
+        while select.select([self.sock], [], [], 0)[0]:  # what came just before the exit
+            raw = self.sock.recv(MAX_MESSAGE)
+            if not raw:
+                break
+            self._final_from(raw)
+        self.sock.close()
+        self.peer.close()
         if self.block is not None:
             self.block.close()
-        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def _final_from(self, raw: bytes) -> None:
+        with contextlib.suppress(Exception):  # a torn message of a killed process
+            msg = pickle.loads(raw)
+            if msg[0] == "final":
+                self.final = msg[1]
+
+
+def channel() -> tuple[socket.socket, socket.socket]:
+    """Return a non-blocking ``SOCK_SEQPACKET`` pair, each way bounded by :data:`QUEUE_BYTES`."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    for s in (a, b):
+        s.setblocking(False)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, QUEUE_BYTES)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, QUEUE_BYTES)
+    return a, b

@@ -23,15 +23,15 @@ import itertools
 import os
 import pickle
 import signal
+import socket
 import sys
 import time
 from typing import TYPE_CHECKING, Any
 
-import zmq
-
 from bench_server.core.errors import BenchValueError, ConfigError
 from bench_server.io import endpoint
 from bench_server.io.supervisor import Supervisor
+from bench_server.processes.bridge import MAX_MESSAGE
 from bench_server.processes.mirror import StationMirror
 from bench_server.runtime.timerfd import open_timer
 
@@ -46,9 +46,9 @@ _PR_SET_PDEATHSIG = 1
 class Remote:
     """The cycle, as the endpoints ask it: requests with replies, commands, stop."""
 
-    def __init__(self, up: zmq.Socket[bytes]) -> None:
-        """Send on ``up``."""
-        self.up = up
+    def __init__(self, sock: socket.socket) -> None:
+        """Send on ``sock`` (the endpoint process' end of the pair)."""
+        self.sock = sock
         self._ids = itertools.count(1)
         self.pending: dict[int, asyncio.Future[Any]] = {}
         self.sent = self.dropped = 0
@@ -56,8 +56,8 @@ class Remote:
     def send(self, msg: tuple[Any, ...]) -> None:
         """Send without waiting (a full queue: dropped and counted)."""
         try:
-            self.up.send(pickle.dumps(msg, protocol=5), zmq.NOBLOCK)
-        except zmq.Again:
+            self.sock.send(pickle.dumps(msg, protocol=5))
+        except OSError:  # full (BlockingIOError), or the cycle process is gone
             self.dropped += 1
         else:
             self.sent += 1
@@ -107,14 +107,9 @@ class EndpointProcess:
         block = Seqlock(len(names), spec["block"], track=False) if spec["block"] else None
         image = build_image(cfg, path, params)[0] if block is not None else None
         self.mirror = StationMirror(params, image, matrix, block, spec["names"])
-        self.ctx_zmq = zmq.Context()
-        self.down = self.ctx_zmq.socket(zmq.PULL)
-        self.down.setsockopt(zmq.LINGER, 0)
-        self.down.connect(spec["down"])
-        up = self.ctx_zmq.socket(zmq.PUSH)
-        up.setsockopt(zmq.LINGER, 2000)
-        up.connect(spec["up"])
-        self.remote = Remote(up)
+        self.sock = socket.socket(fileno=spec["fd"])
+        self.sock.setblocking(False)
+        self.remote = Remote(self.sock)
         self.sup = Supervisor(grace_s=2.0)
         self.grid: tuple[int, int] | None = spec["grid"]
         self.done: asyncio.Future[None] | None = None
@@ -156,12 +151,18 @@ class EndpointProcess:
 
     # -- the loop --------------------------------------------------------------------------
     def on_down(self) -> None:
-        """Take every message the cycle sent (the socket's fd is edge-triggered)."""
+        """Take every message the cycle sent."""
         m = self.mirror
         while True:
             try:
-                raw = self.down.recv(zmq.NOBLOCK)
-            except zmq.Again:
+                raw = self.sock.recv(MAX_MESSAGE)
+            except BlockingIOError:
+                return
+            except OSError:
+                raw = b""
+            if not raw:  # the cycle process is gone: end (PR_SET_PDEATHSIG may be late)
+                if self.done is not None and not self.done.done():
+                    self.done.set_result(None)
                 return
             msg = pickle.loads(raw)
             kind = msg[0]
@@ -193,7 +194,7 @@ class EndpointProcess:
     def on_timer(self) -> None:
         """Drain every endpoint and send the batch; arm for the next deadline."""
         self.timer.consume()
-        self.on_down()  # what the cycle sent first (the fd may have missed an edge)
+        self.on_down()  # what the cycle sent first
         self.drains += 1
         if self.grid is not None:
             first, period = self.grid
@@ -249,7 +250,7 @@ class EndpointProcess:
                 return
             self.can = ctx.opened.get("can")
             self.timer, _why = open_timer()
-            fd = int(self.down.getsockopt(zmq.FD))
+            fd = self.sock.fileno()
             loop.add_reader(fd, self.on_down)
             if self.timer is not None:
                 loop.add_reader(self.timer.fd, self.on_timer)
@@ -306,9 +307,7 @@ def main(spec: dict[str, Any]) -> None:
         with asyncio.Runner(loop_factory=loop_factory) as runner:
             runner.run(proc.serve())
     finally:
-        proc.remote.up.close(2000)
-        proc.down.close(0)
-        proc.ctx_zmq.term()
+        proc.sock.close()
 
 
 if __name__ == "__main__":
