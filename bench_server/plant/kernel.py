@@ -11,7 +11,6 @@ readable reference that the tests hold the compiled kernel to.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -271,7 +270,8 @@ class BatchBench:
         pres, y = av[:, :, AV_P].tolist(), fv[:, :, FV_Y].tolist()
         f, ast = fv[:, :, FV_F].tolist(), av[:, :, AV_STATE].astype(np.int64).tolist()
         state = STATES.__getitem__
-        outs = [
+        park = self._park_fields(rows) if p.park.enabled else [()] * len(t)
+        return [
             PlantOutputs(  # positional: cheapest (field order of PlantOutputs)
                 t[b],
                 tuple(sh[b]),
@@ -289,23 +289,21 @@ class BatchBench:
                 line[b],
                 w_dyn[b][0],
                 w_dyn[b][1],
+                *park[b],
             )
             for b in range(len(t))
         ]
-        return self._with_park(outs, rows) if p.park.enabled else outs
 
-    def _with_park(self, outs: list[PlantOutputs], rows: slice) -> list[PlantOutputs]:
-        """Add the park lock's outputs (only when enabled: otherwise they keep their defaults)."""
+    def _park_fields(self, rows: slice) -> list[tuple[Any, ...]]:
+        """Return the park lock's outputs per bench (only when enabled: else the defaults)."""
         pk = self.state.park[rows]
         code = pk[:, PV_STATE].astype(np.int64).tolist()
         n, tq = pk[:, PV_RATCHETS].astype(np.int64).tolist(), pk[:, PV_TORQUE].tolist()
         blocked = (pk[:, PV_BLOCKED] != 0.0).tolist()
         engaged = int(PARK_ENGAGED)
         return [
-            replace(o, park_state=PARK_STATE_NAMES[code[b]], park_engaged=code[b] == engaged,
-                    park_ratchet_count=n[b], park_torque_nm=tq[b], park_release_blocked=blocked[b])
-            for b, o in enumerate(outs)
-        ]  # fmt: skip
+            (PARK_STATE_NAMES[c], c == engaged, n[b], tq[b], blocked[b]) for b, c in enumerate(code)
+        ]
 
 
 class FastBench(BatchBench):

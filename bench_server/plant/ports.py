@@ -6,7 +6,9 @@ Per-element tuples follow the transmission's element order (``Bench.element_name
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import operator
+from dataclasses import dataclass, fields
+from typing import Any
 
 #: pawl states of the park lock, by code (``PARK_*`` of :mod:`bench_server.plant.models.park_lock`)
 PARK_STATE_NAMES = ("out", "tip", "drop", "engaged")
@@ -62,3 +64,22 @@ class PlantOutputs:
     park_ratchet_count: int = 0
     park_torque_nm: float = 0.0
     park_release_blocked: bool = False
+
+
+#: the fields of :class:`PlantOutputs`, in order
+OUTPUT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(PlantOutputs))
+_values = operator.attrgetter(*OUTPUT_FIELDS)
+_AT = {n: i for i, n in enumerate(OUTPUT_FIELDS)}
+
+
+def output_values(out: PlantOutputs) -> tuple[Any, ...]:
+    """Return the fields of ``out`` in order (``PlantOutputs(*values)`` is ``out`` again)."""
+    return _values(out)
+
+
+def replaced(out: PlantOutputs, **changes: Any) -> PlantOutputs:
+    """Return ``out`` with ``changes`` (what ``dataclasses.replace`` does, in half the time)."""
+    v = list(_values(out))
+    for name, value in changes.items():
+        v[_AT[name]] = value
+    return PlantOutputs(*v)

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from bench_server.core.errors import ConfigError
+from bench_server.plant.ports import output_values
 from bench_server.processes.mirror import signals_of
 from bench_server.runtime.seqlock import Seqlock
 
@@ -272,7 +273,8 @@ class CycleBridge:
             full = status()
             replies = [(rid, ok, full if ok else err) for rid, ok, err in replies]
         self._send(
-            ("out", k, st.t_s, st.paused, st.last, audit, uds, signals_of(st), timing,
+            ("out", k, st.t_s, st.paused, None if st.last is None else output_values(st.last),
+             audit, uds, signals_of(st), timing,
              st.unknown_frames, replies)
         )  # fmt: skip
         if k % 100 == 0:

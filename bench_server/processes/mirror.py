@@ -16,13 +16,13 @@ from collections import deque
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
+from bench_server.plant.ports import PlantOutputs
 from bench_server.plc.program import Fault, Mode
 
 if TYPE_CHECKING:
     from bench_server.core.image import ProcessImage
     from bench_server.io.can_matrix import CanMatrix
     from bench_server.plant.bench import BenchParams
-    from bench_server.plant.ports import PlantOutputs
     from bench_server.runtime.seqlock import Seqlock
 
 #: the PLC and TCU values the cycle sends with each cycle (fault triggers read them)
@@ -90,7 +90,7 @@ class StationMirror:
         _, k, t_s, paused, last, audit, uds, sig, timing, unknown = msg[:10]
         self.k, self.t_s, self.paused, self.timing = k, t_s, paused, timing
         if last is not None:
-            self.last = last
+            self.last = PlantOutputs(*last)
         self.audit.extend(audit)
         self.uds_out.extend(uds)
         self.unknown_frames = unknown

@@ -8,8 +8,9 @@ the two dyno encoders.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import TYPE_CHECKING
+
+from bench_server.plant.ports import replaced
 
 if TYPE_CHECKING:
     from bench_server.plant.gearset import GearTrain
@@ -22,7 +23,7 @@ def with_speeds(
     """``out`` with the input, output and intermediate speeds replaced (shafts and scalars)."""
     speeds = list(out.shaft_speeds_rad_s)
     speeds[train.i_in], speeds[train.i_out], speeds[w_int] = w_in, w_out, w_i
-    return replace(out, shaft_speeds_rad_s=tuple(speeds), w_in_rad_s=w_in, w_out_rad_s=w_out)
+    return replaced(out, shaft_speeds_rad_s=tuple(speeds), w_in_rad_s=w_in, w_out_rad_s=w_out)
 
 
 def dropout_view(
@@ -37,7 +38,7 @@ def dropout_view(
         speeds[train.i_out] = 0.0
     if "intermediate" in d:
         speeds[w_int] = 0.0
-    return replace(
+    return replaced(
         out,
         shaft_speeds_rad_s=tuple(speeds),
         w_in_rad_s=0.0 if "input" in d else out.w_in_rad_s,
@@ -47,4 +48,4 @@ def dropout_view(
 
 def encoder_view(out: PlantOutputs, w_in: float, w_out: float) -> PlantOutputs:
     """``out`` as the PLC sees it: the dyno speeds are the encoders' readings."""
-    return replace(out, w_in_rad_s=w_in, w_out_rad_s=w_out)
+    return replaced(out, w_in_rad_s=w_in, w_out_rad_s=w_out)
