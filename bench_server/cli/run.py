@@ -53,6 +53,12 @@ RUN_OPTIONS: tuple[Option, ...] = (
     ),
     Option("--loop", "runtime.realtime.event_loop", "event loop", choices=("uvloop", "asyncio")),
     Option(
+        "--processes",
+        "runtime.processes",
+        "split: the cycle in its own process (default); single: all on one loop",
+        choices=("split", "single"),
+    ),
+    Option(
         "--faults",
         "faults.file",
         "communication-fault schedule (TOML)",

@@ -193,6 +193,9 @@ class CanKind(Endpoint):
         self.impairer: CanImpairer | None = None
         self.uds_impairer: UdsImpairer | None = None
         self._babbler: Any = None
+        self._last_due: float | None = None
+        #: the split mode: held frames go only up to the last cycle whose frames went (ns)
+        self.sent_until: Callable[[], int | None] | None = None
 
     async def open(self) -> None:
         """Open the bus and start receiving on the running loop."""
@@ -255,7 +258,8 @@ class CanKind(Endpoint):
             assert self._faults is not None
             until = self._faults.until_ns
             imp.stamp_ns = now = until - imp.half_ns
-            for fid, data, ext in imp.release("to_client", until):
+            last = self.sent_until() if self.sent_until is not None else None
+            for fid, data, ext in imp.release("to_client", until if last is None else last):
                 bus.send_now(fid, data, bool(ext))
         self.send_due(due)
         if bus.failure is not None:
@@ -282,7 +286,7 @@ class CanKind(Endpoint):
         for resp in ui.release("to_client", until):
             iso.send(resp)
         if self._babbler is not None and imp is not None:
-            for fid, data in imp.babble(station.params.cycle_s):
+            for fid, data in imp.babble(station.params.cycle_s * self._periods()):
                 try:
                     self._babbler.send(
                         can.Message(arbitration_id=fid, data=data, is_extended_id=False),
@@ -306,6 +310,12 @@ class CanKind(Endpoint):
                 bus.send_now(fid, data, bool(ext))
         for fid, payload in frames:
             bus.send(fid, payload)
+
+    def _periods(self) -> int:
+        """Return the cycle periods since the last drain (more than one after a late drain)."""
+        due, cycle_s = self._due(), self._station.params.cycle_s
+        last, self._last_due = self._last_due, due
+        return 1 if due is None or last is None else max(1, round((due - last) / cycle_s))
 
     def _impaired_rx(
         self, imp: CanImpairer, arrived: list[can.Message], until: int

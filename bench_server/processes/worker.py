@@ -183,6 +183,15 @@ class EndpointProcess:
         """Return cycle ``k``'s deadline (monotonic ns; None: no grid yet)."""
         return None if self.grid is None else self.grid[0] + k * self.grid[1]
 
+    def _sent_until(self, half_ns: int) -> int | None:
+        """Return the end of the last cycle whose outputs came (held CAN frames go up to it).
+
+        A drain must not send a held frame before the due frames of an earlier cycle that are
+        still on their way here: the order on the bus stays the cycles' order.
+        """
+        d = self._deadline(self.mirror.k)
+        return None if d is None else d + half_ns
+
     def _arm(self) -> None:
         if self.grid is None or self.timer is None:
             return
@@ -249,6 +258,9 @@ class EndpointProcess:
                 self.remote.send(("failed", (err.source, err.field, err.reason)))
                 return
             self.can = ctx.opened.get("can")
+            if self.can is not None and self.can.impairer is not None:
+                half = self.can.impairer.half_ns
+                self.can.sent_until = lambda: self._sent_until(half)
             self.timer, _why = open_timer()
             fd = self.sock.fileno()
             loop.add_reader(fd, self.on_down)
