@@ -40,9 +40,23 @@ class MatrixError(BenchValueError):
     """The DBC or the mapping is unusable; the message names the signal."""
 
 
+class _Crc8Register(Crc8SaeJ1850):  # type: ignore[misc]
+    """The same polynomial with neither init nor xorout: one byte's step of the register."""
+
+    _initvalue = 0x00
+    _xor_output = 0x00
+
+
+#: crccheck's register step per byte value, taken once (its ``calc`` costs ~15 us a frame)
+_TABLE = tuple(int(_Crc8Register.calc(bytes([i]))) for i in range(256))
+
+
 def crc8_sae_j1850(data: bytes) -> int:
     """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, xorout 0xFF (check value of b"123456789": 0x4B)."""
-    return int(Crc8SaeJ1850.calc(data))
+    crc, table = 0xFF, _TABLE
+    for byte in data:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
 
 
 def field_bits(start: int, length: int, byte_order: str) -> tuple[int, ...]:
@@ -68,13 +82,14 @@ def read_field(data: bytes, bits: tuple[int, ...]) -> int:
 
 def write_field(data: bytes, bits: tuple[int, ...], value: int) -> bytes:
     """Return ``data`` with the field ``bits`` (LSB first) set to ``value``, other bits kept."""
-    out = bytearray(data)
+    if len(bits) == 8 and bits[0] % 8 == 0 and bits[7] == bits[0] + 7:  # one whole byte
+        out = bytearray(data)
+        out[bits[0] // 8] = value & 0xFF
+        return bytes(out)
+    word = int.from_bytes(data, "little")
     for i, b in enumerate(bits):
-        if (value >> i) & 1:
-            out[b // 8] |= 1 << (b % 8)
-        else:
-            out[b // 8] &= ~(1 << (b % 8)) & 0xFF
-    return bytes(out)
+        word = word | (1 << b) if (value >> i) & 1 else word & ~(1 << b)
+    return word.to_bytes(len(data), "little")
 
 
 @dataclass(frozen=True)

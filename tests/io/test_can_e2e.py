@@ -11,13 +11,21 @@ from pathlib import Path
 import cantools
 import pytest
 from crccheck.crc import Crc8SaeJ1850  # type: ignore[import-untyped]
+from hypothesis import given
+from hypothesis import strategies as st
 
 from bench_server.config import load_config
 from bench_server.config.plant import load_bench_params
 from bench_server.config.server import _default_rx, _default_tx
 from bench_server.config.station import build_matrix
 from bench_server.core.errors import ConfigError
-from bench_server.io.can_e2e import E2ESettings, crc8_sae_j1850, field_bits, read_field
+from bench_server.io.can_e2e import (
+    E2ESettings,
+    crc8_sae_j1850,
+    field_bits,
+    read_field,
+    write_field,
+)
 from bench_server.io.can_matrix import CanMatrix, MatrixError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -256,3 +264,36 @@ def test_config_unknown_message_is_a_config_error(tmp_path: Path) -> None:
     cfg = load_config(path)
     with pytest.raises(ConfigError, match="no message 'Nope'"):
         build_matrix(cfg, load_bench_params(cfg, path), str(path))
+
+
+@given(st.binary(max_size=16))
+def test_the_table_crc_is_crccheck_s_crc8_sae_j1850(data: bytes) -> None:
+    assert crc8_sae_j1850(data) == Crc8SaeJ1850.calc(data)
+
+
+def _write_bit_by_bit(data: bytes, bits: tuple[int, ...], value: int) -> bytes:
+    out = bytearray(data)
+    for i, b in enumerate(bits):
+        if (value >> i) & 1:
+            out[b // 8] |= 1 << (b % 8)
+        else:
+            out[b // 8] &= ~(1 << (b % 8)) & 0xFF
+    return bytes(out)
+
+
+@given(
+    st.binary(min_size=8, max_size=8),
+    st.integers(0, 63),
+    st.integers(1, 16),
+    st.sampled_from(["little_endian", "big_endian"]),
+    st.integers(0, 0xFFFF),
+)
+def test_write_field_sets_exactly_the_field_s_bits(
+    data: bytes, start: int, length: int, order: str, value: int
+) -> None:
+    bits = field_bits(start, length, order)
+    if not bits or min(bits) < 0 or max(bits) > 63:
+        return
+    got = write_field(data, bits, value)
+    assert got == _write_bit_by_bit(data, bits, value)
+    assert read_field(got, bits) == value & ((1 << length) - 1)
