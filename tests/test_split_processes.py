@@ -28,9 +28,9 @@ SIZE = 64
 N = 30_000
 
 
-def _writer(name: str, n: int) -> None:
+def _writer(fd: int, n: int) -> None:
     """Write ``n`` snapshots at 10 kHz (ten times the cycle's rate), each all ``k``."""
-    block = Seqlock(SIZE, name)
+    block = Seqlock(SIZE, fd)
     row = np.empty(SIZE)
     nxt = time.perf_counter()
     for k in range(1, n + 1):
@@ -44,7 +44,8 @@ def _writer(name: str, n: int) -> None:
 
 def test_a_reader_gets_one_write_whole_while_another_process_writes() -> None:
     block = Seqlock(SIZE)
-    proc = multiprocessing.get_context("spawn").Process(target=_writer, args=(block.name, N))
+    # forked: the child has the block's file descriptor (the endpoint process gets it passed)
+    proc = multiprocessing.get_context("fork").Process(target=_writer, args=(block.fd, N))
     proc.start()
     seen: set[int] = set()
     try:

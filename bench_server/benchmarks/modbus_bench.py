@@ -134,8 +134,14 @@ def _phase(recs: Any, first: int, last: int) -> dict[str, Any]:
     }
 
 
-def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dict[str, Any]:
-    """Idle phase, then the polling load; return latency and the cycle's cost of the load."""
+def run(
+    seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0, processes: str = "split"
+) -> dict[str, Any]:
+    """Idle phase, then the polling load; return latency and the cycle's cost of the load.
+
+    :param processes: ``runtime.processes`` of the server (``split``: Modbus in the endpoint
+        process; ``single``: on the cycle's loop).
+    """
     from bench_server.config import load_config
     from bench_server.config.plant import load_bench_params
     from bench_server.runtime.timing_log import read_log
@@ -146,6 +152,7 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
         "clients": clients,
         "registers": REGISTERS,
         "rate_hz": rate_hz,
+        "processes": processes,
         "seconds_per_phase": seconds,
         "client": "raw asyncio streams, timed from write to the last response byte",
     }
@@ -153,6 +160,7 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
         d = Path(tmp)
         (d / "map.toml").write_text(tag_map(params.train.element_names, params.train.shaft_names))
         (d / "bench.toml").write_text(
+            f'[runtime]\nprocesses = "{processes}"\n'
             "[telemetry]\nenabled = false\n"
             f'[control]\nendpoint = "{control}"\n'
             "[socketcand]\nport = 0\n"

@@ -100,7 +100,11 @@ def _cmd_bench_modbus(args: argparse.Namespace) -> int:
         raise ConfigError("command line", "--seconds/--clients", "must be positive")
     if not (0.0 < args.rate_hz <= 1000.0):
         raise ConfigError("command line", "--rate-hz", "must be in (0, 1000]")
-    _emit(modbus_bench.run(args.seconds, args.clients, args.rate_hz), args.json)
+    runs = [
+        modbus_bench.run(args.seconds, args.clients, args.rate_hz, p)
+        for p in (("split", "single") if args.processes == "both" else (args.processes,))
+    ]
+    _emit(runs[0] if len(runs) == 1 else {"runs": runs}, args.json)
     return 0
 
 
@@ -194,6 +198,10 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     mb.add_argument("--seconds", type=float, default=30.0, help="length of each phase (s)")
     mb.add_argument("--clients", type=int, default=10, help="polling clients")
     mb.add_argument("--rate-hz", type=float, default=100.0, help="requests per client and s")
+    mb.add_argument(
+        "--processes", choices=["split", "single", "both"], default="split",
+        help="the server's runtime.processes (both: one run each)",
+    )  # fmt: skip
     mb.set_defaults(func=_cmd_bench_modbus)
     fb = bench_sub.add_parser(
         "faults", help="each communication impairment set on a live server, measured by clients"

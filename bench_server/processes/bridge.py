@@ -105,7 +105,7 @@ class CycleBridge:
         return {
             "cfg": self.cfg, "config_path": self.config_path, "timing_log": self.timing_log,
             "fd": self.peer.fileno(),
-            "block": self.block.name if self.block is not None else None, "names": self.names,
+            "block": self.block.fd if self.block is not None else None, "names": self.names,
             "restart": self.counters.restarts, "grid": self.grid,
         }  # fmt: skip
 
@@ -117,7 +117,7 @@ class CycleBridge:
         """
         proc = subprocess.Popen(
             [sys.executable, "-m", "bench_server.processes.worker"], stdin=subprocess.PIPE,
-            pass_fds=(self.peer.fileno(),),
+            pass_fds=(self.peer.fileno(), *(() if self.block is None else (self.block.fd,))),
         )  # fmt: skip
         assert proc.stdin is not None
         with proc.stdin:

@@ -104,7 +104,7 @@ class EndpointProcess:
         params = load_bench_params(cfg, path)
         matrix = build_matrix(cfg, params, path) if cfg.can.enabled else None
         names = spec["names"]
-        block = Seqlock(len(names), spec["block"], track=False) if spec["block"] else None
+        block = Seqlock(len(names), spec["block"]) if spec["block"] is not None else None
         image = build_image(cfg, path, params)[0] if block is not None else None
         self.mirror = StationMirror(params, image, matrix, block, spec["names"])
         self.sock = socket.socket(fileno=spec["fd"])

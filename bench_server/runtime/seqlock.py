@@ -4,16 +4,16 @@ The block is ``[seq, index, v0, v1, ...]`` (8 bytes each).  The writer makes ``s
 writes the index and the values, then makes ``seq`` even again; a reader copies the block
 and accepts the copy only if ``seq`` was even and unchanged around it, else it tries again.
 So a reader always gets one write's values whole (one cycle's snapshot, never torn) and the
-writer never waits for a reader.  The order of the stores is the program order on x86-64
-(total store order); on weaker memory models the copy could still be retried forever only
-if the writer never paused, which a 1 kHz writer does.
+writer never waits for a reader.  It relies on the stores and loads being seen in program
+order, which x86-64 guarantees (total store order) and the bench is built and tested on; a
+weaker memory model (ARM) would need barriers that numpy does not give.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
 import time
-from multiprocessing import shared_memory
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -31,37 +31,32 @@ class TornReadError(RuntimeError):
 class Seqlock:
     """A seqlock block of ``size`` float64 values in shared memory.
 
-    :param size: values per snapshot.
-    :param name: attach to this existing block (a reader); ``None`` creates one (the writer).
+    The memory is a ``memfd`` (no name in ``/dev/shm``, which a minimal guest may lack, and
+    nothing left behind when a process is killed); a reader maps the writer's file
+    descriptor, passed to it at its start (``subprocess.Popen(pass_fds=...)``).
 
-    :param track: leave an attached block registered with this process' resource tracker;
-        True only where the tracker is the writer's (a ``multiprocessing`` child), since a
-        tracker of its own would remove the writer's block when this process ends (bpo-39959).
+    :param size: values per snapshot.
+    :param fd: map this block (a reader's end); ``None`` creates one (the writer).
     """
 
-    def __init__(self, size: int, name: str | None = None, track: bool = True) -> None:
-        """Create or attach the block."""
+    def __init__(self, size: int, fd: int | None = None) -> None:
+        """Create or map the block."""
         nbytes = 8 * (size + 2)
-        self.owner = name is None
-        self._shm = shared_memory.SharedMemory(name=name, create=self.owner, size=nbytes)
-        if not self.owner and not track:
-            from multiprocessing import resource_tracker
-
-            resource_tracker.unregister(self._shm._name, "shared_memory")  # type: ignore[attr-defined]
+        self.owner = fd is None
+        if fd is None:
+            fd = os.memfd_create("bench-image", 0)
+            os.ftruncate(fd, nbytes)
+        self.fd = fd
+        self._map = mmap.mmap(fd, nbytes)
         self.size = size
-        self._seq: NDArray[np.uint64] = np.ndarray((2,), dtype=np.uint64, buffer=self._shm.buf)
+        self._seq: NDArray[np.uint64] = np.ndarray((2,), dtype=np.uint64, buffer=self._map)
         self._vals: NDArray[np.float64] = np.ndarray(
-            (size,), dtype=np.float64, buffer=self._shm.buf, offset=16
+            (size,), dtype=np.float64, buffer=self._map, offset=16
         )
         self._copy = np.empty(size, dtype=np.float64)
         if self.owner:
             self._seq[:] = 0
         self.retries = 0
-
-    @property
-    def name(self) -> str:
-        """The block's name (a reader attaches with it)."""
-        return self._shm.name
 
     def write(self, index: int, values: Sequence[float] | NDArray[np.float64]) -> None:
         """Writer: publish one snapshot (never waits)."""
@@ -105,11 +100,10 @@ class Seqlock:
         return int(self._seq[0]) // 2
 
     def close(self) -> None:
-        """Detach; the writer also removes the block (idempotent)."""
-        shm, self._shm = self._shm, None  # type: ignore[assignment]
-        if shm is None:
+        """Unmap the block and close its file descriptor (idempotent)."""
+        m, self._map = self._map, None  # type: ignore[assignment]
+        if m is None:
             return
         del self._seq, self._vals
-        shm.close()
-        if self.owner:
-            shm.unlink()
+        m.close()
+        os.close(self.fd)
