@@ -7,8 +7,9 @@ Between the two processes (``runtime.processes = "split"``):
 * a Unix ``SOCK_SEQPACKET`` socket pair (one message per send, both ways, each way bounded by
   its socket buffer, :data:`QUEUE_BYTES`), pickled tuples on it:
 
-  - down, from the cycle: ``("tx", k, frames)`` the moment the due CAN frames are encoded
-    (the endpoint process sends them at once), then ``("out", k, ...)`` after the step (see
+  - down, from the cycle: ``("tx", k, frames, answers)`` the moment the due CAN frames are
+    encoded and the UDS requests that came answered (the endpoint process sends them at
+    once, as a single process would in its drain), then ``("out", k, ...)`` after the step (see
     :meth:`CycleBridge.work`, replies to requests in it);
   - up, from the endpoints: ``("in", commands)`` batches drained just before each deadline,
     control requests, ``ready``, ``failed`` and ``final``.
@@ -94,7 +95,6 @@ class CycleBridge:
         self.endpoints: dict[str, str] = {}
         self._uds: list[bytes] = []
         self._replies: list[tuple[int, bool, Any]] = []
-        self._status: Any = None
         self._starting: threading.Thread | None = None
         self._closing = False
         self._ready = False  # nothing goes down before the endpoint process said ready
@@ -257,11 +257,12 @@ class CycleBridge:
         """
         st = self.station
         frames = st.tx_due()
-        if frames:
-            self._send(("tx", k, frames))
-        self.take()
+        self.take()  # answers the UDS requests that came: their responses go with the frames
+        answers, self._uds = self._uds, []
+        if frames or answers:
+            self._send(("tx", k, frames, answers))
         step(k)
-        uds, self._uds = self._uds, []
+        uds: list[bytes] = []
         while st.uds_out:
             uds.append(st.uds_out.popleft())
         audit = list(st.audit)

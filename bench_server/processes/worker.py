@@ -169,6 +169,9 @@ class EndpointProcess:
             if kind == "tx":
                 if self.can is not None:
                     self.can.send_due(msg[2], self._deadline(msg[1]))
+                    if msg[3]:  # UDS responses: sent now, as the CAN endpoint sends its own
+                        m.uds_out.extend(msg[3])
+                        self.can.emit(m, msg[1])
             elif kind == "out":
                 m.update(msg)
                 replies = msg[10]
