@@ -7,7 +7,8 @@ Two transports, each against the full server (plant, TCU, UDS, matrix, telemetry
   thread (both share one interpreter: the figures include GIL contention);
 * ``socketcand``: the server runs as ``bench-server run`` in a subprocess (its default split
   mode: the cycle in one process, the endpoints in another) and the tester connects with
-  python-can's ``socketcand`` client over loopback TCP.
+  python-can's ``socketcand`` client over loopback TCP; ``socketcand_single`` the same with the
+  server on one loop (``--processes single``), for comparison in the same run.
 
 UDS latency is request frame sent -> first response frame received, for TesterPresent
 (single frame) and ReadDataByIdentifier F190 (first frame of a multi-frame response).
@@ -174,8 +175,11 @@ def run_virtual(n_requests: int, flood_s: float) -> dict[str, Any]:
     return result
 
 
-def run_socketcand(n_requests: int, flood_s: float) -> dict[str, Any]:
-    """Server in a subprocess, tester over python-can's socketcand client."""
+def run_socketcand(n_requests: int, flood_s: float, processes: str = "split") -> dict[str, Any]:
+    """Server in a subprocess, tester over python-can's socketcand client.
+
+    :param processes: the server's ``runtime.processes``.
+    """
     port, ctl = free_port(), free_port()
     control = f"tcp://127.0.0.1:{ctl}"
     with tempfile.TemporaryDirectory() as tmp:
@@ -183,7 +187,7 @@ def run_socketcand(n_requests: int, flood_s: float) -> dict[str, Any]:
         proc = spawn_server(
             "--timing-log", log, "--socketcand-port", str(port), "--control", control,
             "--telemetry", "tcp://127.0.0.1:*", "--modbus-port", "0", "--no-opcua",
-            until="socketcand",
+            "--processes", processes, until="socketcand",
         )  # fmt: skip
         bus = can.Bus(
             interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True
@@ -204,5 +208,6 @@ def run(n_requests: int = 500, flood_s: float = 1.0) -> dict[str, Any]:
     return {
         "virtual": run_virtual(n_requests, flood_s),
         "socketcand": run_socketcand(n_requests, flood_s),
+        "socketcand_single": run_socketcand(n_requests, flood_s, "single"),
         "goals": {"uds_p99_us": 2000, "tx_jitter_p99_us": 200},
     }
