@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import sys
 import time
@@ -162,16 +163,17 @@ async def _serve(
     matrix = build_matrix(cfg, params, config_path) if cfg.can.enabled else None
     station = Station(station_parts(cfg, params, plant, config_path, matrix, image=True))
     bridge = None
+    rt = cfg.runtime.realtime
     if cfg.runtime.processes == "split":  # before the real-time options: not inherited
         from bench_server.processes.bridge import CycleBridge
 
-        bridge = CycleBridge(station, cfg, config_path, timing_log)
+        kept = rt.cpus or (own_cpu() if rt.own_cpu else ())  # the endpoints keep off these
+        bridge = CycleBridge(station, cfg, config_path, timing_log, kept)
         try:
             bridge.start()
         except BaseException:
             bridge.close()
             raise
-    rt = cfg.runtime.realtime
     applied = realtime.apply(
         realtime.RealtimeOptions(
             fifo_priority=rt.fifo_priority,
@@ -251,13 +253,26 @@ async def _serve(
     return _result(sup, log, timing_log, options, error, final)
 
 
+def own_cpu() -> tuple[int, ...]:
+    """Return the CPU kept for the cycle: the last this process may use (none with one)."""
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return ()
+    return (allowed[-1],) if len(allowed) >= 2 else ()
+
+
 def _processes(bridge: CycleBridge | None) -> str:
     """One line of the start-up report: where the cycle and the endpoints run."""
     if bridge is None:
         return "single: the cycle and the endpoints on one event loop (runtime.processes)"
     pid = bridge.proc.pid if bridge.proc is not None else "?"
+    cpus = ",".join(map(str, bridge.cycle_cpus))
+    off = f" off CPU {cpus}" if cpus else ""
+    if cpus and not bridge.cfg.runtime.realtime.cpus:
+        off += " (kept for the cycle; --no-own-cpu: anywhere)"
     return (
-        f"split: the cycle in this process, the endpoints in process {pid} "
+        f"split: the cycle in this process, the endpoints in process {pid}{off} "
         '(runtime.processes = "single" runs them on one loop)'
     )
 

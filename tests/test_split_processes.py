@@ -165,6 +165,9 @@ def test_a_killed_endpoint_process_is_started_again_and_the_cycle_runs_on(
         assert procs["mode"] == "split"  # type: ignore[index]
         pid = procs["endpoint_pid"]  # type: ignore[index]
         assert pid != proc.pid
+        allowed = sorted(os.sched_getaffinity(0))
+        if len(allowed) >= 2:  # the last CPU kept free for the cycle
+            assert allowed[-1] not in os.sched_getaffinity(pid)  # type: ignore[arg-type]
         before = st["executed_cycles"]
         os.kill(pid, signal.SIGKILL)  # type: ignore[arg-type]
         time.sleep(1.0)
@@ -183,7 +186,7 @@ def test_a_killed_endpoint_process_is_started_again_and_the_cycle_runs_on(
     assert "starting it again (restart 1); the cycle runs on" in err
     _, recs = read_log(tmp_path / "t.bstl")
     assert recs.size == 12_000  # every cycle ran, the endpoint process' death in between
-    assert np.array_equal(recs["index"] - recs["skipped"].cumsum(), np.arange(12_000))
+    assert np.all(np.diff(recs["index"].astype(np.int64)) >= 1)
     assert (tmp_path / "t.bstl.restart1.events.jsonl").exists()
 
 

@@ -35,6 +35,12 @@ RUN_OPTIONS: tuple[Option, ...] = (
     Option("--timing-log", "runtime.timing_log", "per-cycle timing log", metavar="FILE"),
     Option("--fifo", "runtime.realtime.fifo_priority", "SCHED_FIFO priority (1-99)", int, "PRIO"),
     Option("--cpus", "runtime.realtime.cpus", "pin to CPUs, e.g. 1 or 0,1", _cpus, "LIST"),
+    Option(
+        "--own-cpu",
+        "runtime.realtime.own_cpu",
+        "without --cpus: the endpoint process keeps off the last CPU (default)",
+        negatable=True,
+    ),
     Option("--mlock", "runtime.realtime.mlock", "mlockall", const=True),
     Option("--timer-slack-ns", "runtime.realtime.timer_slack_ns", "timer slack, e.g. 1", int, "NS"),
     Option(

@@ -42,6 +42,11 @@ class RealtimeConfig(_Model):
     cpus: Annotated[tuple[Annotated[int, Field(ge=0)], ...], Strict(False)] = Field(
         (), description="CPUs to pin the process to; empty = no pinning"
     )
+    own_cpu: bool = Field(
+        True,
+        description="split mode with cpus empty: the endpoint process keeps off the last CPU, "
+        "which stays free for the cycle (with two or more)",
+    )
     mlock: bool = Field(False, description="mlockall(MCL_CURRENT | MCL_FUTURE)")
     timer_slack_ns: int = Field(
         0, ge=0, le=50_000, description="PR_SET_TIMERSLACK in ns; 0 = kernel default"

@@ -73,14 +73,17 @@ class CycleBridge:
     :param cfg: the run's configuration (the endpoint process builds its endpoints from it).
     :param config_path: where it came from (relative files are found from there).
     :param timing_log: the run's timing log (the event log goes beside it).
+    :param cycle_cpus: the CPUs the cycle will be pinned to (the endpoints keep off them).
     """
 
     def __init__(
-        self, station: Station, cfg: BenchConfig, config_path: str | None, timing_log: str | None
-    ) -> None:
+        self, station: Station, cfg: BenchConfig, config_path: str | None,
+        timing_log: str | None, cycle_cpus: tuple[int, ...] = (),
+    ) -> None:  # fmt: skip
         """Make the socket pair and the image block; no endpoint process yet."""
         self.station = station
         self.cfg, self.config_path, self.timing_log = cfg, config_path, timing_log
+        self.cycle_cpus = cycle_cpus
         self.counters = IpcCounters()
         self.sock, self.peer = channel()
         image = station.image
@@ -106,7 +109,7 @@ class CycleBridge:
             "cfg": self.cfg, "config_path": self.config_path, "timing_log": self.timing_log,
             "fd": self.peer.fileno(),
             "block": self.block.fd if self.block is not None else None, "names": self.names,
-            "restart": self.counters.restarts, "grid": self.grid,
+            "restart": self.counters.restarts, "grid": self.grid, "cycle_cpus": self.cycle_cpus,
         }  # fmt: skip
 
     def _spawn(self) -> None:

@@ -307,7 +307,7 @@ def _off_the_cycle(cycle_cpus: tuple[int, ...]) -> None:
 def main(spec: dict[str, Any]) -> None:
     """Run the endpoint process (the target of the cycle process' child)."""
     _die_with_parent()
-    _off_the_cycle(spec["cfg"].runtime.realtime.cpus)
+    _off_the_cycle(spec["cycle_cpus"])
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the cycle, which stops us
     proc = EndpointProcess(spec)
     loop_factory = None

@@ -141,6 +141,30 @@ def test_defaults_only_dma_latency_held_and_the_event_loop(
     assert "stopped after 200 cycles" in out
 
 
+def test_the_endpoints_keep_off_the_cycle_s_cpu_unless_no_own_cpu(
+    server: Callable[..., subprocess.Popen[str]],
+) -> None:
+    allowed = sorted(os.sched_getaffinity(0))
+    proc = server("--duration", "0.2")
+    if len(allowed) >= 2:
+        assert f"off CPU {allowed[-1]} (kept for the cycle" in _processes_line(proc)
+    proc.communicate(timeout=DEADLINE_S)
+    proc = server("--duration", "0.2", "--no-own-cpu")
+    assert "off CPU" not in _processes_line(proc)
+    proc.communicate(timeout=DEADLINE_S)
+
+
+def _processes_line(proc: subprocess.Popen[str]) -> str:
+    """The start-up report's ``processes`` line (after every endpoint's)."""
+    assert proc.stderr is not None
+    for line in iter(proc.stderr.readline, ""):
+        if line.startswith("bench-server:   processes"):
+            return line
+    raise AssertionError("no processes line in the start-up report")
+    _out, err = proc.communicate(timeout=DEADLINE_S)
+    assert proc.returncode == 0, err
+
+
 def test_no_dma_latency_turns_the_default_hold_off(
     server: Callable[..., subprocess.Popen[str]],
 ) -> None:
