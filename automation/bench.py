@@ -55,7 +55,8 @@ def crc8(data: bytes, frame_id: int) -> int:
     return int(Crc8SaeJ1850.calc(data + (frame_id & 0xFFFF).to_bytes(2, "big")))
 
 
-COMMS_FIELDS = ("modbus_reconnects", "modbus_retries", "uds_timeouts", "uds_retries")
+COMMS_FIELDS = ("modbus_reconnects", "modbus_retries", "s7_reconnects", "s7_retries",
+                "uds_timeouts", "uds_retries")  # fmt: skip
 
 
 class Comms:
@@ -63,6 +64,7 @@ class Comms:
 
     * ``modbus_reconnects``: Modbus/TCP connections opened again after one was lost;
     * ``modbus_retries``: Modbus requests sent again (after a lost connection or no answer);
+    * ``s7_reconnects``, ``s7_retries``: the same over S7 (``plc = "s7"``);
     * ``uds_timeouts``: UDS requests whose response did not come in time (each attempt);
     * ``uds_retries``: UDS requests sent again after such a timeout.
     """
@@ -479,7 +481,12 @@ class Bench:
         """Connect to the PLC and the TCU."""
         self.plan = plan
         self.comms = Comms()
-        self.plc = Plc(plan, self.comms)
+        if plan.plc == "s7":
+            from automation.plc_s7 import S7Plc
+
+            self.plc: Plc | S7Plc = S7Plc(plan, self.comms)
+        else:
+            self.plc = Plc(plan, self.comms)
         try:
             self.tcu = Tcu(plan, self.comms)
         except Exception:

@@ -21,6 +21,9 @@ if TYPE_CHECKING:
 OPTIONS = (
     ("--modbus-host", "modbus_host", "modbus.host"),
     ("--modbus-port", "modbus_port", "modbus.port"),
+    ("--plc", "plc", "plc"),
+    ("--s7-host", "s7_host", "s7.host"),
+    ("--s7-port", "s7_port", "s7.port"),
     ("--can-interface", "can_interface", "can.interface"),
     ("--can-channel", "can_channel", "can.channel"),
     ("--can-host", "can_host", "can.host"),

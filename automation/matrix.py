@@ -42,7 +42,7 @@ class Server:
 
     def __init__(self, tmp: Path, base: str = "") -> None:
         """Write the configuration, start the server and wait until it is ready."""
-        self.can_port, self.modbus_port = free_port(), free_port()
+        self.can_port, self.modbus_port, self.s7_port = free_port(), free_port(), free_port()
         self.control = f"tcp://127.0.0.1:{free_port()}"
         self.log = tmp / "timing.bstl"
         self.tmp = tmp
@@ -52,6 +52,7 @@ class Server:
             f'[control]\nendpoint = "{self.control}"\n'
             f"[socketcand]\nport = {self.can_port}\n"
             f"[modbus]\nport = {self.modbus_port}\n"
+            f"[s7]\nport = {self.s7_port}\n"
             "[opcua]\nenabled = false\n"
         )
         self.proc = subprocess.Popen(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -24,6 +24,18 @@ class Modbus(_M):
     attempts: int = Field(3, ge=1)
     #: wait before the first retry, doubled before each further one (s); the heartbeat waits
     #: too, so ``backoff_s * (2**(attempts - 1) - 1)`` must stay well below the watchdog's 1 s
+    backoff_s: float = Field(0.05, ge=0.0)
+
+
+class S7(_M):
+    """The bench PLC's S7 server (ISO-on-TCP), used instead of Modbus with ``plc = "s7"``."""
+
+    host: str = "127.0.0.1"
+    port: int = 102
+    rack: int = 0
+    slot: int = 1
+    #: tries per request, as for Modbus (every request of the automation is idempotent)
+    attempts: int = Field(3, ge=1)
     backoff_s: float = Field(0.05, ge=0.0)
 
 
@@ -202,7 +214,10 @@ class Plan(_M):
     gears: dict[str, tuple[str, ...]]
     ratios: dict[str, float]
     procedures: tuple[str, ...]
+    #: the PLC's protocol: Modbus/TCP (``[modbus]``) or S7 (``[s7]``)
+    plc: Literal["modbus", "s7"] = "modbus"
     modbus: Modbus = Modbus()
+    s7: S7 = S7()
     can: Can
     uds: Uds = Uds()
     init: Init = Init()

@@ -81,6 +81,8 @@ RUN_OPTIONS: tuple[Option, ...] = (
     Option("--no-modbus", "modbus.enabled", "no Modbus server", const=False),
     Option("--opcua-endpoint", "opcua.endpoint", "OPC UA endpoint URL", metavar="URL"),
     Option("--no-opcua", "opcua.enabled", "no OPC UA server", const=False),
+    Option("--s7-port", "s7.port", "S7 (ISO-on-TCP) port; 0 = any", int, "PORT"),
+    Option("--no-s7", "s7.enabled", "no S7 server", const=False),
     Option("--record", "record.dir", "record plant.mf4, can.blf, can.asc, timing", metavar="DIR"),
 )
 

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from bench_server.config.loader import read_toml, validation_error
 from bench_server.core.errors import ConfigError
 from bench_server.core.image import DType, Table, Tag, check_map
+from bench_server.core.s7map import S7Map, parse_address
 
 #: the built-in map (a copy of configs/plc_modbus.toml, kept equal by a test)
 DEFAULT_TAG_MAP = Path(__file__).with_name("data") / "plc_modbus.toml"
@@ -38,6 +39,9 @@ class TagConfig(_Model):
     min: float | None = Field(None, description="smallest value a write may set")
     max: float | None = Field(None, description="largest value a write may set")
     description: str = Field("", description="what the tag means, with its unit")
+    s7: str | None = Field(
+        None, description="S7 address: DB<n>.DBX<byte>.<bit>, DB<n>.DBW<byte>, DB<n>.DBD<byte>"
+    )
 
 
 class TagMapConfig(_Model):
@@ -70,6 +74,7 @@ def load_tag_map(path: str | Path | None = None) -> list[Tag]:
                     t.writable,
                     t.min,
                     t.max,
+                    t.s7,
                 )
             )
         except ValueError as err:
@@ -78,6 +83,16 @@ def load_tag_map(path: str | Path | None = None) -> list[Tag]:
             ) from err
     try:
         check_map(tags)
+    except ValueError as err:
+        raise ConfigError(str(path), "tags", str(err)) from err
+    for tag in tags:
+        if tag.s7 is not None:
+            try:
+                parse_address(tag.s7, tag.dtype)
+            except ValueError as err:
+                raise ConfigError(str(path), f"tags.{tag.name}.s7", str(err)) from err
+    try:
+        S7Map(tags)
     except ValueError as err:
         raise ConfigError(str(path), "tags", str(err)) from err
     return tags

@@ -33,6 +33,7 @@ from bench_server.config.server import (
     PlcConfig,
     RecordConfig,
     RuntimeConfig,
+    S7Config,
     SocketcandConfig,
     StartConfig,
     TcuConfig,
@@ -221,6 +222,7 @@ class BenchConfig(_Model):
     plc: PlcConfig = Field(PlcConfig(), description="bench PLC")
     modbus: ModbusConfig = Field(ModbusConfig(), description="Modbus/TCP server of the PLC")
     opcua: OpcUaConfig = Field(OpcUaConfig(), description="OPC UA server of the PLC")
+    s7: S7Config = Field(S7Config(), description="S7 (ISO-on-TCP) server of the PLC")
     uut: UutConfig = Field(UutConfig(), description="unit under test: defects")
     record: RecordConfig = Field(RecordConfig(), description="recording of a run")
     faults: FaultsConfig = Field(FaultsConfig(), description="communication faults")

@@ -334,6 +334,19 @@ class OpcUaConfig(_Model):
     namespace_uri: str = Field("urn:bench-server:plc", description="namespace of the tag nodes")
 
 
+class S7Config(_Model):
+    """S7 (ISO-on-TCP, RFC 1006) server of the same tag map, as a Siemens CPU's PUT/GET."""
+
+    enabled: bool = Field(True, description="serve S7")
+    host: str = Field("127.0.0.1", description="bind address (loopback)")
+    port: int | None = Field(
+        None, ge=0, le=65535, description="TCP port; null = 102 as root, 1102 otherwise; 0 = any"
+    )
+    max_connections: int = Field(
+        256, ge=1, le=4096, description="connections served at once (one thread each)"
+    )
+
+
 class DefectConfig(_Model):
     """One defect of the unit under test (see ``bench_server/plant/defects.py``)."""
 

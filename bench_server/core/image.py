@@ -63,6 +63,7 @@ class Tag:
     writable: bool = False
     minimum: float | None = None
     maximum: float | None = None
+    s7: str | None = None
 
     def __post_init__(self) -> None:
         """Check the combination once."""
@@ -245,6 +246,14 @@ class ProcessImage:
                 words = t.encode((lo if n < lo else hi if n > hi else round(n)) * t.scale)
         for i, w in enumerate(words):
             self.words[t.table][t.address + i] = w
+
+    def values(self) -> dict[str, float]:
+        """Every tag's engineering value now: the provider's, unencoded, where it is bound."""
+        out = dict(zip(self._names, self._provider(), strict=True)) if self._provider else {}
+        for name in self.tags:
+            if name not in out:
+                out[name] = self.value(name)
+        return out
 
     def value(self, name: str) -> float:
         """Decode a tag from the image."""

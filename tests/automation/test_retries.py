@@ -28,7 +28,8 @@ if TYPE_CHECKING:
     from collections.abc import Iterator
     from pathlib import Path
 
-NONE = {"modbus_reconnects": 0, "modbus_retries": 0, "uds_timeouts": 0, "uds_retries": 0}
+NONE = {"modbus_reconnects": 0, "modbus_retries": 0, "s7_reconnects": 0, "s7_retries": 0,
+        "uds_timeouts": 0, "uds_retries": 0}  # fmt: skip
 FC16, OUTPUT_SPEED_SET = 0x10, b"\x00\x01"  # write multiple registers, holding 1-2
 
 
@@ -82,8 +83,8 @@ def test_a_lost_connection_and_a_lost_response_are_retried_once_and_reported(
     assert (code, res["passed"], init["passed"], shift["passed"]) == (0, True, True, True)
     assert init["comms"] == NONE | {"modbus_reconnects": 1, "modbus_retries": 1}
     assert shift["comms"] == NONE | {"uds_timeouts": 1, "uds_retries": 1}
-    assert res["comms"] == {"modbus_reconnects": 1, "modbus_retries": 1, "uds_timeouts": 1,
-                            "uds_retries": 1}  # fmt: skip
+    assert res["comms"] == NONE | {"modbus_reconnects": 1, "modbus_retries": 1,
+                                   "uds_timeouts": 1, "uds_retries": 1}  # fmt: skip
     assert properties(junit, "init") == init["comms"]
     assert properties(junit, "overlap_upshift") == shift["comms"]
 
