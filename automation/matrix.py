@@ -94,13 +94,20 @@ class Server:
         finally:
             s.close()
 
-    def automation(self, plan: Path, name: str) -> tuple[int, dict[str, Any], str]:
-        """Run the whole plan against this server; exit code, JSON result, console text."""
+    def automation(
+        self, plan: Path, name: str, options: tuple[str, ...] = ()
+    ) -> tuple[int, dict[str, Any], str]:
+        """Run the whole plan against this server; exit code, JSON result, console text.
+
+        :param options: more options of ``bench-automation run`` (``--plc s7`` takes this
+            server's S7 port too).
+        """
         out, junit = self.tmp / f"{name}.json", self.tmp / f"{name}.xml"
         p = subprocess.run(
             [sys.executable, "-m", "automation", "run", str(plan),
-             "--modbus-port", str(self.modbus_port), "--can-port", str(self.can_port),
-             "--json", str(out), "--junit", str(junit)],
+             "--modbus-port", str(self.modbus_port), "--s7-port", str(self.s7_port),
+             "--can-port", str(self.can_port), "--json", str(out), "--junit", str(junit),
+             *options],
             capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         if not out.exists():
