@@ -1,12 +1,15 @@
-"""Helpers the benchmarks share: a free loopback port, one control request."""
+"""Helpers the benchmarks share: ports, control requests, a server, CPU time, percentiles."""
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zmq
 
 from bench_server.core.errors import BenchError
@@ -47,3 +50,36 @@ def spawn_server(*args: str, until: str = "ready") -> subprocess.Popen[str]:
         if until in proc.stderr.readline():
             break
     return proc
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def pct_ms(values_s: list[float]) -> dict[str, float | int | None]:
+    """n, p50, p99, p99.9 and max of durations in seconds, in ms (None: no values)."""
+    if not values_s:
+        return {"n": 0, "p50_ms": None, "p99_ms": None, "p999_ms": None, "max_ms": None}
+    v = np.asarray(values_s) * 1e3
+    q = np.percentile(v, [50.0, 99.0, 99.9])
+    return {"n": int(v.size), "p50_ms": float(q[0]), "p99_ms": float(q[1]),
+            "p999_ms": float(q[2]), "max_ms": float(v.max())}  # fmt: skip
+
+
+def cycle_phase(recs: Any, first: int, last: int) -> dict[str, Any]:
+    """Cycles, overruns, execution and wake latency of the timing log's cycles [first, last)."""
+    sel = recs[(recs["index"] >= first) & (recs["index"] < last)]
+    ex = sel["exec_ns"].astype(np.float64) / 1e3
+    lat = sel["latency_ns"].astype(np.float64) / 1e3
+    return {
+        "cycles": int(sel.size),
+        "overruns": int(sel["overrun"].sum()),
+        "exec_p50_us": float(np.percentile(ex, 50)) if ex.size else None,
+        "exec_p99_us": float(np.percentile(ex, 99)) if ex.size else None,
+        "wake_latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
+    }

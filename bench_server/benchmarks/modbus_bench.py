@@ -23,7 +23,6 @@ import asyncio
 import contextlib
 import itertools
 import json
-import os
 import socket
 import struct
 import subprocess
@@ -33,21 +32,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bench_server.benchmarks.common import control as request
-from bench_server.benchmarks.common import free_port
+from bench_server.benchmarks.common import cpu_s, cycle_phase, free_port, pct_ms
 
 REGISTERS = 50
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process so far (Linux /proc)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return float("nan")
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def tag_map(element_names: tuple[str, ...], shaft_names: tuple[str, ...]) -> str:
@@ -112,28 +100,6 @@ async def _load(port: int, clients: int, rate_hz: float, seconds: float) -> dict
     return out
 
 
-def _pct_ms(values_s: list[float]) -> dict[str, float | int | None]:
-    if not values_s:
-        return {"n": 0, "p50_ms": None, "p99_ms": None, "p999_ms": None, "max_ms": None}
-    v = np.asarray(values_s) * 1e3
-    q = np.percentile(v, [50.0, 99.0, 99.9])
-    return {"n": int(v.size), "p50_ms": float(q[0]), "p99_ms": float(q[1]),
-            "p999_ms": float(q[2]), "max_ms": float(v.max())}  # fmt: skip
-
-
-def _phase(recs: Any, first: int, last: int) -> dict[str, Any]:
-    sel = recs[(recs["index"] >= first) & (recs["index"] < last)]
-    ex = sel["exec_ns"].astype(np.float64) / 1e3
-    lat = sel["latency_ns"].astype(np.float64) / 1e3
-    return {
-        "cycles": int(sel.size),
-        "overruns": int(sel["overrun"].sum()),
-        "exec_p50_us": float(np.percentile(ex, 50)) if ex.size else None,
-        "exec_p99_us": float(np.percentile(ex, 99)) if ex.size else None,
-        "wake_latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
-    }
-
-
 def run(
     seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0, processes: str = "split"
 ) -> dict[str, Any]:
@@ -189,19 +155,19 @@ def run(
                 res["error"] = f"server did not start: {proc.stderr.read()[-2000:]}"
                 return res
             time.sleep(1.0)  # past the start-up cycles
-            cpu = [_cpu_s(proc.pid)]
+            cpu = [cpu_s(proc.pid)]
             c0 = request(control, {"cmd": "status"})["result"]["cycle"]
             time.sleep(seconds)
             c1 = request(control, {"cmd": "status"})["result"]["cycle"]
-            cpu.append(_cpu_s(proc.pid))
+            cpu.append(cpu_s(proc.pid))
             load = asyncio.run(_load(port, clients, rate_hz, seconds))
             st = request(control, {"cmd": "status"})["result"]
             c2 = st["cycle"]
-            cpu.append(_cpu_s(proc.pid))
+            cpu.append(cpu_s(proc.pid))
             res["modbus_counters"] = st["plc"]["fieldbus"]["ModbusEndpoint"]
             time.sleep(seconds)
             c3 = request(control, {"cmd": "status"})["result"]["cycle"]
-            cpu.append(_cpu_s(proc.pid))
+            cpu.append(cpu_s(proc.pid))
             request(control, {"cmd": "stop"})
             proc.wait(30)
         finally:
@@ -210,14 +176,14 @@ def run(
                 proc.wait()
         _, recs = read_log(log)
     lat = load["latency_s"]
-    res["latency"] = _pct_ms(lat)
+    res["latency"] = pct_ms(lat)
     res["requests_per_s"] = len(lat) / seconds
     res["late_sends"] = load["late_sends"]
     res["bad_responses"] = load["bad_responses"]
     res["client_errors"] = load["errors"]
-    res["idle_before"] = _phase(recs, c0, c1)
-    res["load"] = _phase(recs, c1, c2)
-    res["idle_after"] = _phase(recs, c2, c3)
+    res["idle_before"] = cycle_phase(recs, c0, c1)
+    res["load"] = cycle_phase(recs, c1, c2)
+    res["idle_after"] = cycle_phase(recs, c2, c3)
     for name, (a, b) in zip(
         ("idle_before", "load", "idle_after"), itertools.pairwise(cpu), strict=True
     ):

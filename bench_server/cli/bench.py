@@ -108,6 +108,17 @@ def _cmd_bench_modbus(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_s7(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import s7_bench
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.clients < 1:
+        raise ConfigError("command line", "--seconds/--clients", "must be positive")
+    if not (0.0 < args.rate_hz <= 1000.0):
+        raise ConfigError("command line", "--rate-hz", "must be in (0, 1000]")
+    _emit(s7_bench.run(args.seconds, args.clients, args.rate_hz), args.json)
+    return 0
+
+
 def _cmd_bench_faults(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import faults_bench
 
@@ -203,6 +214,14 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="the server's runtime.processes (both: one run each)",
     )  # fmt: skip
     mb.set_defaults(func=_cmd_bench_modbus)
+    sb = bench_sub.add_parser(
+        "s7", help="S7 read latency next to a plain python-snap7 server, cycle overruns vs idle"
+    )
+    common(sb, config=False, out=False)
+    sb.add_argument("--seconds", type=float, default=30.0, help="length of each phase (s)")
+    sb.add_argument("--clients", type=int, default=10, help="polling clients")
+    sb.add_argument("--rate-hz", type=float, default=100.0, help="requests per client and s")
+    sb.set_defaults(func=_cmd_bench_s7)
     fb = bench_sub.add_parser(
         "faults", help="each communication impairment set on a live server, measured by clients"
     )
