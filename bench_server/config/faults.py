@@ -5,7 +5,7 @@ A fault schedule is a list of ``[[fault]]`` tables and a ``seed``::
     seed = 7
     [[fault]]
     name = "slow plc"                 # optional; default "<endpoint>.<kind>[.<n>]"
-    endpoint = "modbus"               # modbus | opcua | socketcand | can | uds
+    endpoint = "modbus"               # modbus | opcua | s7 | socketcand | can | uds
     kind = "delay"                    # see KINDS for what each endpoint has
     direction = "to_client"           # to_client (bench -> automation) | to_bench | both
     delay_ms = 5.0
@@ -41,12 +41,13 @@ from bench_server.plc.program import Fault, Mode
 if TYPE_CHECKING:
     from collections.abc import Iterable
 
-ENDPOINTS = ("modbus", "opcua", "socketcand", "can", "uds")
+ENDPOINTS = ("modbus", "opcua", "s7", "socketcand", "can", "uds")
 _TCP = ("delay", "loss", "stall", "close", "reset", "refuse", "bandwidth")
 #: the kinds of fault each endpoint has
 KINDS: dict[str, tuple[str, ...]] = {
     "modbus": _TCP,
     "opcua": _TCP,
+    "s7": _TCP,
     "socketcand": _TCP,
     "can": (
         "drop",
@@ -146,7 +147,7 @@ class FaultConfig(_Model):
     """One impairment of one endpoint, with its time or trigger."""
 
     name: str | None = Field(None, min_length=1, max_length=64)
-    endpoint: Literal["modbus", "opcua", "socketcand", "can", "uds"]
+    endpoint: Literal["modbus", "opcua", "s7", "socketcand", "can", "uds"]
     kind: str
     direction: Literal["to_client", "to_bench", "both"] = "to_client"
     start_s: float = Field(0.0, ge=0.0, description="not before this simulated time")
@@ -262,6 +263,7 @@ def endpoints_on(cfg: Any) -> dict[str, bool]:
     return {
         "modbus": cfg.modbus.enabled,
         "opcua": cfg.opcua.enabled,
+        "s7": cfg.s7.enabled,
         "socketcand": cfg.can.enabled and cfg.socketcand.enabled,
         "can": cfg.can.enabled,
         "uds": cfg.can.enabled,

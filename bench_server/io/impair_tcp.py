@@ -1,12 +1,12 @@
 """The fault layer in front of a TCP endpoint: a proxy with a release queue per connection.
 
 A TCP endpoint with the fault layer on listens where it is configured with this proxy; its
-protocol server (pymodbus, asyncua, the socketcand bridge) listens on an ephemeral loopback
-port behind it.  Each accepted connection gets one upstream connection and two pipes, one per
-direction (``to_bench``: requests, ``to_client``: answers).  A pipe cuts its byte stream into
-the protocol's messages (:data:`FRAMERS`: Modbus MBAP by its length field, OPC UA by its
-chunk header, socketcand by ``< ... >``) so that whole requests or answers are delayed or
-lost, never half of one.
+protocol server (pymodbus, asyncua, python-snap7, the socketcand bridge) listens on an
+ephemeral loopback port behind it.  Each accepted connection gets one upstream connection and
+two pipes, one per direction (``to_bench``: requests, ``to_client``: answers).  A pipe cuts
+its byte stream into the protocol's messages (:data:`FRAMERS`: Modbus MBAP by its length
+field, OPC UA by its chunk header, S7 by its TPKT header, socketcand by ``< ... >``) so that
+whole requests or answers are delayed or lost, never half of one.
 
 Without an active impairment a message is written on at once (no extra wait).  With one it
 is queued with its release time (arrival + delay draws, after the bandwidth budget, never
@@ -70,6 +70,18 @@ def opcua_frames(buf: bytearray) -> Iterator[bytes]:
         del buf[:n]
 
 
+def tpkt_frames(buf: bytearray) -> Iterator[bytes]:
+    """Cut ISO-on-TCP's TPKTs (RFC 1006: version 3, then the packet's length in bytes 2-3)."""
+    while len(buf) >= 4:
+        n = int.from_bytes(buf[2:4], "big")
+        if buf[0] != 3 or n < 4:  # not TPKT: pass it on for the server to refuse
+            n = len(buf)
+        if len(buf) < n:
+            return
+        yield bytes(buf[:n])
+        del buf[:n]
+
+
 def socketcand_frames(buf: bytearray) -> Iterator[bytes]:
     """Cut socketcand's ``< ... >`` messages (and whatever stands between them)."""
     while (end := buf.find(b">")) >= 0:
@@ -84,6 +96,7 @@ def socketcand_frames(buf: bytearray) -> Iterator[bytes]:
 FRAMERS: dict[str, Callable[[bytearray], Iterator[bytes]]] = {
     "modbus": modbus_frames,
     "opcua": opcua_frames,
+    "s7": tpkt_frames,
     "socketcand": socketcand_frames,
 }
 

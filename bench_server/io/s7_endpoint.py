@@ -44,6 +44,7 @@ from snap7.type import SrvArea
 from bench_server.core.s7map import ACCESS_DENIED, NOT_AVAILABLE, S7Map
 from bench_server.io import s7_pdu as pdu
 from bench_server.io.endpoint import FieldbusKind, cannot_listen
+from bench_server.io.impair_tcp import ImpairedListener, layer_of, put_in_front
 
 if TYPE_CHECKING:
     from bench_server.core.image import ProcessImage
@@ -241,16 +242,29 @@ class S7Kind(FieldbusKind):
         self._cfg = ctx.cfg.s7
         image = ctx.station.image
         assert image is not None
-        port = self._cfg.port if self._cfg.port is not None else default_port()
-        self.server = S7Endpoint(image, self._cfg.host, port, self._cfg.max_connections)
+        self.port = self._cfg.port if self._cfg.port is not None else default_port()
+        self._faults = layer_of(ctx)
+        self.proxy: ImpairedListener | None = None
+        host, port = ("127.0.0.1", 0) if self._faults is not None else (self._cfg.host, self.port)
+        self.server = S7Endpoint(image, host, port, self._cfg.max_connections)
 
     async def open(self) -> None:
-        """Listen."""
+        """Listen (behind the fault layer's proxy when it is on)."""
         try:
             await self.server.start()
+            if self._faults is not None:
+                self.proxy = await put_in_front(
+                    self._faults, "s7", self._cfg.host, self.port, self.server.port
+                )
         except OSError as err:
-            where = f"{self._cfg.host}:{self.server.port}"
+            where = f"{self._cfg.host}:{self.port}"
             raise cannot_listen("s7.port", "S7 (ISO-on-TCP)", where, err) from err
+
+    async def close(self) -> None:
+        """Stop serving."""
+        if self.proxy is not None:
+            await self.proxy.close()
+        await super().close()
 
     def emit(self, station: Station, k: int) -> None:
         """Publish this cycle's values into the blocks."""
@@ -261,11 +275,14 @@ class S7Kind(FieldbusKind):
     def describe(self) -> str:
         """Address, blocks."""
         srv = self.server
+        port = self.proxy.port if self.proxy is not None else srv.port
         blocks = ", ".join(
             f"DB{db} {n} B {'rw' if srv.map.writable[db] else 'ro'}"
             for db, n in sorted(srv.map.sizes.items())
         )
-        return f"iso-tcp://{srv.host}:{srv.port} (any rack/slot), {blocks}, {len(srv.map.at)} tags"
+        return (
+            f"iso-tcp://{self._cfg.host}:{port} (any rack/slot), {blocks}, {len(srv.map.at)} tags"
+        )
 
 
 def make(ctx: EndpointContext) -> S7Kind:

@@ -18,7 +18,7 @@ BAD = {
     "unknown endpoint": (
         '[[fault]]\nendpoint = "profibus"\nkind = "delay"\ndelay_ms = 3\n',
         "fault.0.endpoint",
-        "'modbus', 'opcua', 'socketcand', 'can' or 'uds'",
+        "'modbus', 'opcua', 's7', 'socketcand', 'can' or 'uds'",
     ),
     "negative delay": (
         '[[fault]]\nendpoint = "can"\nkind = "delay"\ndelay_ms = -2.0\n',

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import can
 import pytest
+import snap7
 from asyncua import Client
 from pymodbus.client import ModbusTcpClient
 
@@ -56,7 +57,7 @@ class Server:
 
 
 def start(tmp_path: Path, *extra: str) -> Server:
-    ports = {k: free_port() for k in ("modbus", "opcua", "socketcand")}
+    ports = {k: free_port() for k in ("modbus", "opcua", "socketcand", "s7")}
     ctl = f"tcp://127.0.0.1:{free_port()}"
     cfg = tmp_path / "bench.toml"
     cfg.write_text(
@@ -67,7 +68,7 @@ def start(tmp_path: Path, *extra: str) -> Server:
         [sys.executable, "-m", "bench_server", "run", "--config", str(cfg),
          "--timing-log", str(tmp_path / "t.bstl"), "--control", ctl,
          "--modbus-port", str(ports["modbus"]), "--socketcand-port", str(ports["socketcand"]),
-         *extra],
+         "--s7-port", str(ports["s7"]), *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert proc.stderr is not None
@@ -229,6 +230,26 @@ def test_opcua_delay_makes_reads_later(bench: Server) -> None:
             return out
 
     assert min(asyncio.run(go())) >= 0.049
+
+
+def test_s7_delay_makes_reads_later_and_the_connection_stays(bench: Server) -> None:
+    c = snap7.Client()
+    c.connect("127.0.0.1", 0, 1, bench.ports["s7"])  # through the fault layer's proxy
+    try:
+        c.db_read(3, 0, 6)
+        bench.inject(endpoint="s7", kind="delay", delay_ms=50.0, name="slow_s7")
+        times = []
+        for _ in range(3):
+            t = time.perf_counter()
+            assert len(c.db_read(2, 0, 16)) == 16
+            times.append(time.perf_counter() - t)
+        hits = bench.fault("slow_s7")["hits"]
+        bench.clear()
+        assert c.db_read(3, 4, 2) == b"\x00\x03"  # running, on the same connection
+    finally:
+        c.disconnect()
+    assert min(times) >= 0.049
+    assert hits == 3
 
 
 @contextlib.contextmanager

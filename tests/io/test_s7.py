@@ -157,7 +157,8 @@ def test_writes_that_the_tag_map_does_not_allow_are_refused_and_change_nothing(
     bench: Bench,
 ) -> None:
     c = bench.s7()
-    before = bench.status()["plc"]["fieldbus"]["S7Endpoint"]
+    plc = bench.status()["plc"]
+    before, oil_set = plc["fieldbus"]["S7Endpoint"], plc["commands"]["oil_set_point_c"]
     cases = [  # (db, start, data, return code)
         (2, 0, struct.pack(">f", 0.0), 0x03),  # an actual value (read-only block)
         (3, 4, struct.pack(">H", 1), 0x03),  # the mode (status block)
@@ -181,6 +182,7 @@ def test_writes_that_the_tag_map_does_not_allow_are_refused_and_change_nothing(
     c.disconnect()
     after = bench.status()["plc"]
     assert after["commands"]["output_speed_set_rad_s"] == 100.0
+    assert after["commands"]["oil_set_point_c"] == oil_set  # DBW12 of the write past the end
     refused = after["fieldbus"]["S7Endpoint"]["refused"]
     grown = {k: v - before["refused"].get(k, 0) for k, v in refused.items()}
     assert grown == {"0x03": 6, "0x05": 2, "0x07": 2, "0x0a": 2}
