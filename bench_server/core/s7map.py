@@ -33,7 +33,7 @@ import math
 import re
 import struct
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from bench_server.core.errors import BenchValueError
 from bench_server.core.image import LIMITS, DType
@@ -162,8 +162,28 @@ class S7Map:
                        for db in self.sizes}  # fmt: skip
         self._words = {db: [(n, a) for n, a in self.at.items() if a.db == db and a.size]
                        for db in self.sizes}  # fmt: skip
+        self._plans = {db: self._compile(db) for db in self.sizes}
         self._bit_of = {(a.db, a.offset, a.bit): n for n, a in self.at.items() if a.size == 0}
         self._word_at = {(a.db, a.offset): n for n, a in self.at.items() if a.size}
+
+    def _compile(self, db: int) -> tuple[struct.Struct, list[Any]]:
+        """One struct for a whole block: its cells in offset order, gaps as pad bytes."""
+        cells: list[tuple[int, Any]] = [
+            (a.offset, (self.tags[n], a.size)) for n, a in self._words[db]
+        ]
+        bits: dict[int, list[tuple[str, int]]] = {}
+        for n, a in self._bools[db]:
+            bits.setdefault(a.offset, []).append((n, a.bit))
+        cells += [(offset, names) for offset, names in bits.items()]
+        fmt, pos, plan = ">", 0, []
+        for offset, cell in sorted(cells, key=lambda c: c[0]):
+            fmt += "x" * (offset - pos)
+            if isinstance(cell, list):
+                fmt, pos = fmt + "B", offset + 1
+            else:
+                fmt, pos = fmt + CODE[cell[0].dtype][1], offset + cell[1]
+            plan.append(cell)
+        return struct.Struct(fmt + "x" * (self.sizes[db] - pos)), plan
 
     def encode(self, values: Mapping[str, float]) -> dict[int, bytes]:
         """Every data block's bytes for the tags' engineering ``values`` (a name -> value map).
@@ -171,16 +191,38 @@ class S7Map:
         Values beyond a type saturate (NaN: 0), as the Modbus image does.
         """
         out: dict[int, bytes] = {}
-        for db, size in self.sizes.items():
-            buf = bytearray(size)
-            for name, a in self._bools[db]:
-                if values[name]:
-                    buf[a.offset] |= 1 << a.bit
-            for name, a in self._words[db]:
-                t = self.tags[name]
-                struct.pack_into(CODE[t.dtype], buf, a.offset, raw(t, values[name]))
-            out[db] = bytes(buf)
+        for db, (st, plan) in self._plans.items():
+            args: list[float | int] = []
+            try:
+                for cell in plan:
+                    if isinstance(cell, list):
+                        args.append(sum(1 << bit for name, bit in cell if values[name]))
+                    else:
+                        t = cell[0]
+                        v = values[t.name] / t.scale
+                        args.append(v if t.dtype == DType.FLOAT32 else round(v))
+                out[db] = st.pack(*args)
+            except (ValueError, OverflowError, struct.error):  # beyond a type: tag by tag
+                out[db] = self._saturated(db, values)
         return out
+
+    def _saturated(self, db: int, values: Mapping[str, float]) -> bytes:
+        buf = bytearray(self.sizes[db])
+        for name, a in self._bools[db]:
+            if values[name]:
+                buf[a.offset] |= 1 << a.bit
+        for name, a in self._words[db]:
+            t = self.tags[name]
+            struct.pack_into(CODE[t.dtype], buf, a.offset, raw(t, values[name]))
+        return bytes(buf)
+
+    def same(self, name: str, a: float, b: float) -> bool:
+        """Whether two values of a tag are stored as the same bits."""
+        t = self.tags[name]
+        if t.dtype == DType.BOOL:
+            return bool(a) == bool(b)
+        code = CODE[t.dtype]
+        return struct.pack(code, raw(t, a)) == struct.pack(code, raw(t, b))
 
     def check_write(
         self, db: int, start: int, data: bytes, current: bytes, bit: int | None = None

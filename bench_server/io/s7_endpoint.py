@@ -6,14 +6,15 @@ CPU serves PUT/GET.  python-snap7 does the connection (TPKT, COTP, the PDU negot
 every function but two: the read and write jobs (0x04, 0x05) are answered here
 (:mod:`bench_server.io.s7_pdu`), because the library applies a write before it checks it (an
 over-long write stores the part that fits), has no working write hook, and reads and writes a
-BIT item as its whole byte.  Here a write is checked against the tag map first and never
-touches the blocks: its ``(tag, value)`` pairs wait for the cycle, which applies them at its
-boundary and then publishes the blocks again (the cycle stays the single writer).  What a
-client sees:
+BIT item as its whole byte.  Here a write is checked against the tag map first; its
+``(tag, value)`` pairs wait for the cycle, which applies them at its boundary (the cycle stays
+the single writer of the PLC's state) and publishes its values; the first request after that
+encodes the blocks.  What a client sees:
 
 * a read of a served block: the values of the last completed cycle (all blocks of one read
   from the same cycle), return code FF;
-* a write to a writable tag, in range: FF; the value reads back after the next cycle;
+* a write to a writable tag, in range: FF; the value reads back at once (laid over the
+  cycle's values until a cycle shows it) and reaches the PLC at the next cycle boundary;
 * a write to a read-only block, to a byte or bit no tag owns, or of a value out of the tag's
   range: 03 (object access not allowed), nothing applied;
 * a write that splits a tag, or whose data length does not match its items: 07;
@@ -52,6 +53,8 @@ if TYPE_CHECKING:
     from bench_server.station import Station
 
 log = logging.getLogger(__name__)
+#: a write taken is laid over the blocks until a cycle shows it, for at most this many cycles
+OVERLAY_CYCLES = 100
 
 
 class _Server(Server):
@@ -124,6 +127,10 @@ class S7Endpoint:
         self.lock = threading.Lock()  # one cycle's blocks, whole, against every request
         self.inbox: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
         self.reads = self.writes = self.malformed = self.publishes = 0
+        self._values: dict[str, float] | None = None
+        self._encoded = -1  # the publication the blocks hold
+        self._pending: dict[str, float] = {}  # writes taken, not yet drained
+        self._taken: dict[str, tuple[float, int]] = {}  # drained, not yet seen: (value, cycles)
         self.refused: collections.Counter[int] = collections.Counter()
         self.last_refused: collections.deque[str] = collections.deque(maxlen=8)
         self.server = _Server(self, max_clients)
@@ -138,14 +145,38 @@ class S7Endpoint:
         self.port = self.server.port
 
     def publish(self, values: dict[str, float]) -> None:
-        """Cycle side: the blocks of this cycle's values (copied only where they changed)."""
-        new = self.map.encode(values)
-        with self.lock:
-            for db, data in new.items():
-                block = self.blocks[db]
-                if block != data:
-                    block[:] = data
+        """Cycle side: this cycle's values; the first request after it encodes the blocks.
+
+        A write taken stops being laid over the blocks once a cycle's values show it (the
+        cycle that applied it), or after :data:`OVERLAY_CYCLES` cycles that do not.
+        """
+        self._values = values  # first the values, then their number (read in that order back)
+        if self._taken:  # a new dict each time: a client thread may be reading the old one
+            same = self.map.same
+            self._taken = {
+                n: (v, left - 1) for n, (v, left) in self._taken.items()
+                if left > 1 and not same(n, values[n], v)
+            }  # fmt: skip
         self.publishes += 1
+
+    def _fresh(self) -> None:
+        """Client side, under the lock: the blocks of the values last published.
+
+        Writes taken but not yet published are laid over them, as a CPU's data block holds a
+        write at once: a client's read-modify-write of a byte of command bits right after
+        another write sees that write, and does not undo it.
+        """
+        n = self.publishes
+        values = self._values  # at least as new as publication n
+        taken, pending = self._taken, self._pending
+        over = {n: v for n, (v, _) in taken.items()} | pending if taken or pending else None
+        if values is None or (n == self._encoded and over is None):
+            return
+        for db, data in self.map.encode(values if over is None else values | over).items():
+            block = self.blocks[db]
+            if block != data:
+                block[:] = data
+        self._encoded = n if over is None else -1
 
     def answer(self, function: int, ref: int, params: bytes, data: bytes) -> bytes:
         """Answer a client thread's read or write job (the answer's bytes)."""
@@ -155,6 +186,7 @@ class S7Endpoint:
             return pdu.error_answer(ref, pdu.MALFORMED)
         if function == pdu.READ:
             with self.lock:
+                self._fresh()
                 results = [self._read(it) for it in its]
             self.reads += 1
             return pdu.read_answer(ref, results)
@@ -163,6 +195,7 @@ class S7Endpoint:
             self.malformed += 1
             return pdu.error_answer(ref, pdu.MALFORMED)
         with self.lock:
+            self._fresh()
             codes = [self._write(it, p) for it, p in zip(its, payloads, strict=True)]
         return pdu.write_answer(ref, codes)
 
@@ -189,6 +222,7 @@ class S7Endpoint:
             res = self.map.check_write(it.db, it.start, data, bytes(block), it.bit)
             if isinstance(res, list):
                 self.inbox.extend(res)
+                self._pending.update(res)
                 self.writes += 1
                 return 0xFF
             code = res
@@ -207,10 +241,14 @@ class S7Endpoint:
 
     def drain(self) -> list[tuple[str, float]]:
         """Cycle side: the accepted writes since the last cycle, in order."""
-        out = []
-        inbox = self.inbox
-        while inbox:
-            out.append(inbox.popleft())
+        with self.lock:
+            out = list(self.inbox)
+            self.inbox.clear()
+            if self._pending:
+                self._taken = self._taken | {
+                    n: (v, OVERLAY_CYCLES) for n, v in self._pending.items()
+                }
+                self._pending = {}
         return out
 
     async def close(self) -> None:

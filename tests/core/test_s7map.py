@@ -7,6 +7,8 @@ import struct
 from typing import TYPE_CHECKING
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from bench_server.config.plc import load_tag_map
 from bench_server.core.errors import ConfigError
@@ -130,3 +132,19 @@ def test_the_tag_map_file_names_the_field_of_a_bad_address(tmp_path: Path) -> No
         load_tag_map(f)
     assert info.value.field == "tags"
     assert "DB1 holds writable and read-only tags (w)" in info.value.reason
+
+
+@given(
+    st.lists(
+        st.one_of(
+            st.floats(allow_nan=True, allow_infinity=True), st.integers(-(2**40), 2**40).map(float)
+        ),
+        min_size=31,
+        max_size=31,
+    )
+)
+def test_the_compiled_encoder_gives_the_bytes_of_the_tag_by_tag_one(xs: list[float]) -> None:
+    tags = load_tag_map()
+    m = S7Map(tags)
+    values = {t.name: x for t, x in zip(tags, xs, strict=True)}
+    assert m.encode(values) == {db: m._saturated(db, values) for db in m.sizes}
