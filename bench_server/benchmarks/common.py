@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import os
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -83,3 +86,58 @@ def cycle_phase(recs: Any, first: int, last: int) -> dict[str, Any]:
         "exec_p99_us": float(np.percentile(ex, 99)) if ex.size else None,
         "wake_latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
     }
+
+
+async def _paced_client(
+    port: int, rate_hz: float, t_start: float, n: int, exchange: Any, setup: Any,
+    out: dict[str, Any],
+) -> None:  # fmt: skip
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    period = 1.0 / rate_hz
+    try:
+        if setup is not None:
+            await setup(reader, writer)
+        for k in range(n):
+            due = t_start + k * period
+            now = time.perf_counter()
+            if due > now:
+                await asyncio.sleep(due - now)
+            t0 = time.perf_counter()
+            if t0 - due > period:
+                out["late_sends"] += 1
+            ok = await exchange(reader, writer, k)
+            out["latency_s"].append(time.perf_counter() - t0)
+            out["bad_responses"] += not ok
+    except (OSError, asyncio.IncompleteReadError) as err:
+        out["errors"].append(f"{type(err).__name__}: {err}")
+    finally:
+        writer.close()
+        with contextlib.suppress(OSError):
+            await writer.wait_closed()
+
+
+async def paced_load(
+    port: int, clients: int, rate_hz: float, seconds: float, exchange: Any, setup: Any = None
+) -> dict[str, Any]:
+    """``clients`` connections to ``port``, each making ``exchange`` at ``rate_hz`` for ``seconds``.
+
+    Paced on absolute deadlines and spread over the period, as independent pollers would be;
+    each request timed from before its write to after its answer.  A request whose send
+    slipped more than a period is counted late (the client itself fell behind).
+
+    :param exchange: ``async (reader, writer, k) -> bool``: send request ``k``, read its
+        answer, say whether it was right.
+    :param setup: ``async (reader, writer)`` once per connection before the first request.
+    :return: ``latency_s`` (every request), ``late_sends``, ``bad_responses``, ``errors``.
+    """
+    out: dict[str, Any] = {"latency_s": [], "late_sends": 0, "bad_responses": 0, "errors": []}
+    t_start = time.perf_counter() + 0.2
+    n = round(seconds * rate_hz)
+    await asyncio.gather(
+        *(
+            _paced_client(port, rate_hz, t_start + i / (clients * rate_hz), n, exchange, setup, out)
+            for i in range(clients)
+        )
+    )
+    return out

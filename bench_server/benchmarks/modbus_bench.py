@@ -20,10 +20,8 @@ is counted late when its send slipped more than one period (the client itself fe
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
 import json
-import socket
 import struct
 import subprocess
 import sys
@@ -33,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from bench_server.benchmarks.common import control as request
-from bench_server.benchmarks.common import cpu_s, cycle_phase, free_port, pct_ms
+from bench_server.benchmarks.common import cpu_s, cycle_phase, free_port, paced_load, pct_ms
 
 REGISTERS = 50
 
@@ -51,53 +49,15 @@ def tag_map(element_names: tuple[str, ...], shaft_names: tuple[str, ...]) -> str
     )
 
 
-async def _client(
-    port: int, rate_hz: float, t_start: float, n: int, unit: int, out: dict[str, Any]
-) -> None:
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
-    sock = writer.get_extra_info("socket")
-    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    period = 1.0 / rate_hz
-    n_resp = 9 + 2 * REGISTERS
-    tid = 0
-    try:
-        for k in range(n):
-            due = t_start + k * period
-            now = time.perf_counter()
-            if due > now:
-                await asyncio.sleep(due - now)
-            tid = (tid + 1) & 0xFFFF
-            req = struct.pack(">HHHBBHH", tid, 0, 6, unit, 4, 0, REGISTERS)
-            t0 = time.perf_counter()
-            if t0 - due > period:
-                out["late_sends"] += 1
-            writer.write(req)
-            resp = await reader.readexactly(n_resp)
-            t1 = time.perf_counter()
-            rtid, _, _, _, fc, nbytes = struct.unpack(">HHHBBB", resp[:9])
-            if rtid != tid or fc != 4 or nbytes != 2 * REGISTERS:
-                out["bad_responses"] += 1
-            out["latency_s"].append(t1 - t0)
-    except (OSError, asyncio.IncompleteReadError) as err:
-        out["errors"].append(f"{type(err).__name__}: {err}")
-    finally:
-        writer.close()
-        with contextlib.suppress(OSError):
-            await writer.wait_closed()
-
-
-async def _load(port: int, clients: int, rate_hz: float, seconds: float) -> dict[str, Any]:
-    out: dict[str, Any] = {"latency_s": [], "late_sends": 0, "bad_responses": 0, "errors": []}
-    t_start = time.perf_counter() + 0.2
-    n = round(seconds * rate_hz)
-    await asyncio.gather(
-        *(
-            # spread the clients over the period, as independent pollers would be
-            _client(port, rate_hz, t_start + i / (clients * rate_hz), n, 1, out)
-            for i in range(clients)
-        )
-    )
-    return out
+async def _read_registers(
+    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, k: int
+) -> bool:
+    """FC04 of the ``REGISTERS`` input registers; whether the answer matches the request."""
+    tid = (k + 1) & 0xFFFF
+    writer.write(struct.pack(">HHHBBHH", tid, 0, 6, 1, 4, 0, REGISTERS))
+    resp = await reader.readexactly(9 + 2 * REGISTERS)
+    rtid, _, _, _, fc, nbytes = struct.unpack(">HHHBBB", resp[:9])
+    return bool(rtid == tid and fc == 4 and nbytes == 2 * REGISTERS)
 
 
 def run(
@@ -160,7 +120,7 @@ def run(
             time.sleep(seconds)
             c1 = request(control, {"cmd": "status"})["result"]["cycle"]
             cpu.append(cpu_s(proc.pid))
-            load = asyncio.run(_load(port, clients, rate_hz, seconds))
+            load = asyncio.run(paced_load(port, clients, rate_hz, seconds, _read_registers))
             st = request(control, {"cmd": "status"})["result"]
             c2 = st["cycle"]
             cpu.append(cpu_s(proc.pid))

@@ -19,9 +19,7 @@ bench's p99 over the plain server's.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
-import socket
 import struct
 import subprocess
 import sys
@@ -32,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from bench_server.benchmarks.common import control as request
-from bench_server.benchmarks.common import cpu_s, cycle_phase, free_port, pct_ms
+from bench_server.benchmarks.common import cpu_s, cycle_phase, free_port, paced_load, pct_ms
 from bench_server.benchmarks.modbus_bench import tag_map
 
 BYTES = 64
@@ -63,46 +61,22 @@ async def _answer(reader: asyncio.StreamReader) -> bytes:
     return await reader.readexactly(struct.unpack(">H", head[2:])[0] - 4)
 
 
-async def _client(port: int, rate_hz: float, t_start: float, n: int, out: dict[str, Any]) -> None:
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
-    writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    period = 1.0 / rate_hz
-    try:
-        for msg in (COTP_CR, SETUP):
-            writer.write(msg)
-            await _answer(reader)
-        for k in range(n):
-            due = t_start + k * period
-            now = time.perf_counter()
-            if due > now:
-                await asyncio.sleep(due - now)
-            job = read_job(k & 0xFFFF)
-            t0 = time.perf_counter()
-            if t0 - due > period:
-                out["late_sends"] += 1
-            writer.write(job)
-            ans = await _answer(reader)
-            t1 = time.perf_counter()
-            # 3 COTP + 12 header + 2 parameters + FF 04 <bits> + the data
-            if ans[3 + 14] != 0xFF or len(ans) != 3 + 12 + 2 + 4 + BYTES:
-                out["bad_responses"] += 1
-            out["latency_s"].append(t1 - t0)
-    except (OSError, asyncio.IncompleteReadError) as err:
-        out["errors"].append(f"{type(err).__name__}: {err}")
-    finally:
-        writer.close()
-        with contextlib.suppress(OSError):
-            await writer.wait_closed()
+async def _handshake(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    for msg in (COTP_CR, SETUP):
+        writer.write(msg)
+        await _answer(reader)
 
 
-async def _load(port: int, clients: int, rate_hz: float, seconds: float) -> dict[str, Any]:
-    out: dict[str, Any] = {"latency_s": [], "late_sends": 0, "bad_responses": 0, "errors": []}
-    t_start = time.perf_counter() + 0.2
-    n = round(seconds * rate_hz)
-    await asyncio.gather(
-        *(_client(port, rate_hz, t_start + i / (clients * rate_hz), n, out) for i in range(clients))
-    )
-    return out
+async def _read_db2(reader: asyncio.StreamReader, writer: asyncio.StreamWriter, k: int) -> bool:
+    """One read job; whether it came back FF with ``BYTES`` bytes."""
+    writer.write(read_job(k & 0xFFFF))
+    ans = await _answer(reader)
+    # 3 COTP + 12 header + 2 parameters + FF 04 <bits> + the data
+    return ans[3 + 14] == 0xFF and len(ans) == 3 + 12 + 2 + 4 + BYTES
+
+
+def _load(port: int, clients: int, rate_hz: float, seconds: float) -> dict[str, Any]:
+    return asyncio.run(paced_load(port, clients, rate_hz, seconds, _read_db2, _handshake))
 
 
 def _summary(load: dict[str, Any], seconds: float) -> dict[str, Any]:
@@ -168,11 +142,9 @@ def run(seconds: float = 30.0, clients: int = 10, rate_hz: float = 100.0) -> dic
 
             time.sleep(seconds)
             mark()
-            res["plain"] = _summary(
-                asyncio.run(_load(plain_port, clients, rate_hz, seconds)), seconds
-            )
+            res["plain"] = _summary(_load(plain_port, clients, rate_hz, seconds), seconds)
             mark()
-            res["bench"] = _summary(asyncio.run(_load(port, clients, rate_hz, seconds)), seconds)
+            res["bench"] = _summary(_load(port, clients, rate_hz, seconds), seconds)
             res["s7_counters"] = request(ctl, {"cmd": "status"})["result"]["plc"]["fieldbus"][
                 "S7Endpoint"
             ]
