@@ -34,9 +34,9 @@ import asyncio
 import collections
 import contextlib
 import logging
-import os
 import socket
 import threading
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from snap7.server import CPUState, Server, ServerState
@@ -55,6 +55,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 #: a write taken is laid over the blocks until a cycle shows it, for at most this many cycles
 OVERLAY_CYCLES = 100
+CAP_NET_BIND_SERVICE = 10  # linux/capability.h
 
 
 class _Server(Server):
@@ -265,8 +266,25 @@ class S7Endpoint:
 
 
 def default_port() -> int:
-    """102 (ISO-on-TCP's port) as root, 1102 otherwise (ports below 1024 need root)."""
-    return 102 if os.geteuid() == 0 else 1102
+    """102 (ISO-on-TCP's port) where this process may bind it, 1102 otherwise.
+
+    A port below 1024 needs ``CAP_NET_BIND_SERVICE`` (root has it, unless it was dropped)
+    or a lower ``net.ipv4.ip_unprivileged_port_start``.
+    """
+    try:
+        unprivileged = int(Path("/proc/sys/net/ipv4/ip_unprivileged_port_start").read_text())
+    except (OSError, ValueError):
+        unprivileged = 1024
+    if unprivileged <= 102:
+        return 102
+    try:
+        status = Path("/proc/self/status").read_text()
+        caps = int(
+            next(ln for ln in status.splitlines() if ln.startswith("CapEff:")).split()[1], 16
+        )
+    except (OSError, StopIteration, ValueError):
+        caps = 0
+    return 102 if caps >> CAP_NET_BIND_SERVICE & 1 else 1102
 
 
 class S7Kind(FieldbusKind):
