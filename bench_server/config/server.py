@@ -340,7 +340,10 @@ class S7Config(_Model):
     enabled: bool = Field(True, description="serve S7")
     host: str = Field("127.0.0.1", description="bind address (loopback)")
     port: int | None = Field(
-        None, ge=0, le=65535, description="TCP port; null = 102 if it may bind it (root), else 1102; 0 = any"
+        None,
+        ge=0,
+        le=65535,
+        description="TCP port; null = 102 if it may bind it (root), else 1102; 0 = any",
     )
     max_connections: int = Field(
         256, ge=1, le=4096, description="connections served at once (one thread each)"

@@ -4,9 +4,9 @@ A TCP endpoint with the fault layer on listens where it is configured with this 
 protocol server (pymodbus, asyncua, python-snap7, the socketcand bridge) listens on an
 ephemeral loopback port behind it.  Each accepted connection gets one upstream connection and
 two pipes, one per direction (``to_bench``: requests, ``to_client``: answers).  A pipe cuts
-its byte stream into the protocol's messages (:data:`FRAMERS`: Modbus MBAP by its length
-field, OPC UA by its chunk header, S7 by its TPKT header, socketcand by ``< ... >``) so that
-whole requests or answers are delayed or lost, never half of one.
+its byte stream into the protocol's messages (:mod:`bench_server.io.framers`: Modbus MBAP by
+its length field, OPC UA by its chunk header, S7 by its TPKT header, socketcand by ``< ...
+>``) so that whole requests or answers are delayed or lost, never half of one.
 
 Without an active impairment a message is written on at once (no extra wait).  With one it
 is queued with its release time (arrival + delay draws, after the bandwidth budget, never
@@ -34,9 +34,9 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
 
-if TYPE_CHECKING:
-    from collections.abc import Callable, Iterator
+from bench_server.io.framers import FRAMERS
 
+if TYPE_CHECKING:
     from bench_server.faults.layer import FaultLayer, Impairment
 
 
@@ -46,59 +46,6 @@ def _nodelay(transport: asyncio.BaseTransport) -> None:
     if sock is not None:
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-
-
-def modbus_frames(buf: bytearray) -> Iterator[bytes]:
-    """Cut Modbus/TCP ADUs (MBAP header: length of what follows in bytes 4-5)."""
-    while len(buf) >= 6:
-        n = 6 + int.from_bytes(buf[4:6], "big")
-        if len(buf) < n:
-            return
-        yield bytes(buf[:n])
-        del buf[:n]
-
-
-def opcua_frames(buf: bytearray) -> Iterator[bytes]:
-    """Cut OPC UA binary chunks (header: 3-byte type, 1-byte chunk type, uint32 size)."""
-    while len(buf) >= 8:
-        n = int.from_bytes(buf[4:8], "little")
-        if n < 8 or n > 1 << 24:  # not OPC UA: pass it on for the server to refuse
-            n = len(buf)
-        if len(buf) < n:
-            return
-        yield bytes(buf[:n])
-        del buf[:n]
-
-
-def tpkt_frames(buf: bytearray) -> Iterator[bytes]:
-    """Cut ISO-on-TCP's TPKTs (RFC 1006: version 3, then the packet's length in bytes 2-3)."""
-    while len(buf) >= 4:
-        n = int.from_bytes(buf[2:4], "big")
-        if buf[0] != 3 or n < 4:  # not TPKT: pass it on for the server to refuse
-            n = len(buf)
-        if len(buf) < n:
-            return
-        yield bytes(buf[:n])
-        del buf[:n]
-
-
-def socketcand_frames(buf: bytearray) -> Iterator[bytes]:
-    """Cut socketcand's ``< ... >`` messages (and whatever stands between them)."""
-    while (end := buf.find(b">")) >= 0:
-        yield bytes(buf[: end + 1])
-        del buf[: end + 1]
-    if len(buf) > 65536:  # no closing ">": pass it on for the server to refuse
-        yield bytes(buf)
-        buf.clear()
-
-
-#: endpoint -> how its byte stream is cut into messages
-FRAMERS: dict[str, Callable[[bytearray], Iterator[bytes]]] = {
-    "modbus": modbus_frames,
-    "opcua": opcua_frames,
-    "s7": tpkt_frames,
-    "socketcand": socketcand_frames,
-}
 
 
 @dataclass
