@@ -14,6 +14,7 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
+from bench_server.config.doip import DoipConfig
 from bench_server.config.effects import (
     DragConfig,
     FrictionCharacteristicConfig,
@@ -225,6 +226,7 @@ class BenchConfig(_Model):
     record: RecordConfig = Field(RecordConfig(), description="recording of a run")
     faults: FaultsConfig = Field(FaultsConfig(), description="communication faults")
     sensors: SensorsConfig = Field(SensorsConfig(), description="speed sensors and encoders")
+    doip: DoipConfig = Field(DoipConfig(), description="UDS over DoIP (ISO 13400-2)")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

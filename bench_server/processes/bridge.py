@@ -7,8 +7,9 @@ Between the two processes (``runtime.processes = "split"``):
 * a Unix ``SOCK_SEQPACKET`` socket pair (one message per send, both ways, each way bounded by
   its socket buffer, :data:`QUEUE_BYTES`), pickled tuples on it:
 
-  - down, from the cycle: ``("tx", k, frames, answers)`` the moment the due CAN frames are
-    encoded and the UDS requests that came answered (the endpoint process sends them at
+  - down, from the cycle: ``("tx", k, frames, answers, routed)`` the moment the due CAN
+    frames are encoded and the UDS requests that came answered (``routed``: the answers to
+    other channels than CAN, ``(channel, response)``) (the endpoint process sends them at
     once, as a single process would in its drain), then ``("out", k, ...)`` after the step (see
     :meth:`CycleBridge.work`, replies to requests in it);
   - up, from the endpoints: ``("in", commands)`` batches drained just before each deadline,
@@ -97,6 +98,7 @@ class CycleBridge:
         self.options: dict[str, Any] = {}
         self.endpoints: dict[str, str] = {}
         self._uds: list[bytes] = []
+        self._routed: list[tuple[str, bytes]] = []
         self._replies: list[tuple[int, bool, Any]] = []
         self._starting: threading.Thread | None = None
         self._closing = False
@@ -238,6 +240,8 @@ class CycleBridge:
             st.write(cmd[1], cmd[2], cmd[3])
         elif op == "rx":
             st.receive(cmd[1], cmd[2], cmd[3])
+        elif op == "uds" and len(cmd) > 2:  # another channel than CAN: a DoIP tester
+            self._routed.extend((cmd[2], r) for r in st.uds_request(cmd[1], cmd[2]))
         elif op == "uds":
             self._uds.extend(st.uds_request(cmd[1]))
 
@@ -262,12 +266,15 @@ class CycleBridge:
         frames = st.tx_due()
         self.take()  # answers the UDS requests that came: their responses go with the frames
         answers, self._uds = self._uds, []
-        if frames or answers:
-            self._send(("tx", k, frames, answers))
+        routed, self._routed = self._routed, []
+        if frames or answers or routed:
+            self._send(("tx", k, frames, answers, routed))
         step(k)
         uds: list[bytes] = []
         while st.uds_out:
             uds.append(st.uds_out.popleft())
+        routed = list(st.uds_routed)
+        st.uds_routed.clear()
         audit = list(st.audit)
         st.audit.clear()
         if self.block is not None:
@@ -279,7 +286,7 @@ class CycleBridge:
         self._send(
             ("out", k, st.t_s, st.paused, None if st.last is None else output_values(st.last),
              audit, uds, signals_of(st), timing,
-             st.unknown_frames, replies)
+             st.unknown_frames, replies, routed)
         )  # fmt: skip
         if k % 100 == 0:
             self.watch()

@@ -7,7 +7,8 @@ the PLC and the TCU, the process image in shared memory); its in-ports (:meth:`w
 :meth:`receive`, :meth:`uds_request`) append commands to :attr:`commands`, which the
 endpoint process sends to the cycle in one batch per drain.  A UDS request is answered by
 the cycle that takes it; its responses come back in :attr:`uds_out`, which the CAN endpoint
-sends as it sends the station's own.
+sends as it sends the station's own, or, for a request from another channel (a DoIP tester),
+tagged with that channel in :attr:`uds_routed` (:mod:`bench_server.station.uds_routes`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from bench_server.plant.ports import PlantOutputs
 from bench_server.plc.program import Fault, Mode
+from bench_server.station.uds_routes import CAN
 
 if TYPE_CHECKING:
     from bench_server.core.image import ProcessImage
@@ -66,6 +68,7 @@ class StationMirror:
         self.paused = False
         self.audit: deque[tuple[float, str, dict[str, Any]]] = deque(maxlen=200_000)
         self.uds_out: deque[bytes] = deque(maxlen=64)
+        self.uds_routed: deque[tuple[str, bytes]] = deque(maxlen=64)
         self.unknown_frames = 0
         self.timing: Any = None
         self.commands: list[tuple[Any, ...]] = []
@@ -93,6 +96,8 @@ class StationMirror:
             self.last = PlantOutputs(*last)
         self.audit.extend(audit)
         self.uds_out.extend(uds)
+        if len(msg) > 11:
+            self.uds_routed.extend(msg[11])
         self.unknown_frames = unknown
         gear, mode, fault, session, oil, timed_out = sig
         self.tcu.gear, self.tcu.timed_out = gear, timed_out
@@ -110,9 +115,9 @@ class StationMirror:
         """Queue one CAN frame that is not ISO-TP."""
         self.commands.append(("rx", can_id, data, extended))
 
-    def uds_request(self, payload: bytes) -> list[bytes]:
-        """Queue one UDS request; its responses arrive in :attr:`uds_out`."""
-        self.commands.append(("uds", payload))
+    def uds_request(self, payload: bytes, channel: str = CAN) -> list[bytes]:
+        """Queue one UDS request; its responses arrive in :attr:`uds_out` (or uds_routed)."""
+        self.commands.append(("uds", payload) if channel == CAN else ("uds", payload, channel))
         return []
 
     def tx_due(self) -> list[tuple[int, bytes]]:

@@ -115,6 +115,7 @@ class EndpointProcess:
         self.done: asyncio.Future[None] | None = None
         self.timer: Any = None
         self.can: Any = None
+        self.doip: Any = None
         self.drains = self.late_drains = 0
 
     # -- the endpoint context's hooks ------------------------------------------------------
@@ -172,6 +173,9 @@ class EndpointProcess:
                     if msg[3]:  # UDS responses: sent now, as the CAN endpoint sends its own
                         m.uds_out.extend(msg[3])
                         self.can.emit(m, msg[1])
+                if msg[4] and self.doip is not None:  # a DoIP tester's: sent now too
+                    m.uds_routed.extend(msg[4])
+                    self.doip.send_routed(m)
             elif kind == "out":
                 m.update(msg)
                 replies = msg[10]
@@ -261,6 +265,7 @@ class EndpointProcess:
                 self.remote.send(("failed", (err.source, err.field, err.reason)))
                 return
             self.can = ctx.opened.get("can")
+            self.doip = ctx.opened.get("doip")
             if self.can is not None and self.can.impairer is not None:
                 half = self.can.impairer.half_ns
                 self.can.sent_until = lambda: self._sent_until(half)

@@ -32,7 +32,6 @@ timers, the CAN command, the PLC scan, the TCU step and the plant step.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
@@ -45,7 +44,7 @@ from bench_server.plant.defects import apply as apply_defects
 from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.plant.sensors import Sensing
 from bench_server.plc.program import INPUT_NAMES, VALUE_NAMES, Fault, Mode, Plc, PlcInputs
-from bench_server.station import audit, speeds
+from bench_server.station import audit, speeds, uds_routes
 from bench_server.station.parts import PLC_ALIASES, plant_value_names
 from bench_server.station.requests import InjectFault, Pause, Request, Reset, Resume, SetParam
 
@@ -69,7 +68,8 @@ class Station:
         self.start = st
         self.tcu = Tcu(parts.tcu)
         self.uds = UdsServer(self.tcu, parts.uds)
-        self.uds_out: deque[bytes] = deque(maxlen=64)
+        self.routes = uds_routes.UdsRoutes(self.uds)  # which channel gets which response
+        self.uds_out, self.uds_routed = self.routes.out, self.routes.routed
         self.paused = False
         self.last: PlantOutputs | None = None
         self.t_s = 0.0
@@ -214,9 +214,9 @@ class Station:
         else:
             self.unknown_frames += 1
 
-    def uds_request(self, payload: bytes) -> list[bytes]:
-        """Answer one UDS request now; return the responses to send."""
-        return self.audit.uds(self.t_s, payload, self.uds.request(payload, self.t_s))
+    def uds_request(self, payload: bytes, channel: str = uds_routes.CAN) -> list[bytes]:
+        """Answer one UDS request from ``channel`` now; return the responses (uds_routes)."""
+        return self.audit.uds(self.t_s, payload, self.routes.request(payload, self.t_s, channel))
 
     def set_defects(self, defects: list[Defect]) -> None:
         """Make the unit under test the good one with ``defects`` (replacing earlier ones).
@@ -311,7 +311,7 @@ class Station:
         """
         t = self.t_s
         tcu_view = self._tcu_view(self.last)
-        self.uds_out.extend(self.uds.poll(t, tcu_view))
+        self.routes.poll(t, tcu_view)
         command = None
         if self.matrix is not None:
             values = self.matrix.command(t)
