@@ -37,6 +37,8 @@ from udsoncan.client import Client
 from udsoncan.connections import PythonIsoTpConnection
 from udsoncan.exceptions import TimeoutException
 
+from automation import doip
+
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterator
     from types import TracebackType
@@ -366,15 +368,23 @@ class Tcu:
         return self.values[name]
 
     def uds(self) -> Uds:
-        """Return a udsoncan client over can-isotp on this bus (a context manager), retrying."""
+        """Return a udsoncan client (a context manager, retrying) over ISO-TP or DoIP."""
         u = self.plan.uds
-        address = isotp.Address(
-            isotp.AddressingMode.Normal_11bits, txid=u.request_id, rxid=u.response_id
-        )
-        stack = isotp.NotifierBasedCanStack(
-            self.bus, self.notifier, address=address,
-            params={"blocking_send": True, "stmin": 0, "blocksize": 8},
-        )  # fmt: skip
+        conn: Any
+        if u.transport == "doip":
+            try:
+                conn = doip.connection(u)
+            except OSError as err:
+                raise BenchError(f"cannot reach the TCU over DoIP: {err}") from err
+        else:
+            address = isotp.Address(
+                isotp.AddressingMode.Normal_11bits, txid=u.request_id, rxid=u.response_id
+            )
+            stack = isotp.NotifierBasedCanStack(
+                self.bus, self.notifier, address=address,
+                params={"blocking_send": True, "stmin": 0, "blocksize": 8},
+            )  # fmt: skip
+            conn = PythonIsoTpConnection(stack)
         cfg = dict(udsoncan.configs.default_client_config)
         # udsoncan waits min(request_timeout, p2) for the first answer, p2_star after a 0x78,
         # and never longer than request_timeout in all; without server timing the plan's own
@@ -389,7 +399,7 @@ class Tcu:
 
         cfg["security_algo"] = key
         cfg["input_output"] = {0x0201 + k: ">H" for k in range(len(self.plan.elements))}
-        client = Client(PythonIsoTpConnection(stack), config=cfg)  # type: ignore[arg-type]
+        client = Client(conn, config=cfg)  # type: ignore[arg-type]
         return Uds(client, u.retries, self.comms)
 
     def close(self) -> None:

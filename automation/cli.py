@@ -25,6 +25,9 @@ OPTIONS = (
     ("--can-channel", "can_channel", "can.channel"),
     ("--can-host", "can_host", "can.host"),
     ("--can-port", "can_port", "can.port"),
+    ("--uds-transport", "uds_transport", "uds.transport"),
+    ("--doip-host", "doip_host", "uds.doip_host"),
+    ("--doip-port", "doip_port", "uds.doip_port"),
 )
 
 
@@ -58,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     r.add_argument("--junit", metavar="FILE", help="write the results as JUnit XML")
     r.add_argument("--only", metavar="P,Q", help="run only these procedures (comma-separated)")
     for flag, attr, _ in OPTIONS:
-        r.add_argument(flag, dest=attr, type=int if flag.endswith("port") else str)
+        r.add_argument(flag, dest=attr, type=int if flag.endswith("-port") else str)
     m = sub.add_parser("matrix", help="measure a plan's detection matrix on local servers")
     m.add_argument("plan", metavar="PLAN", help="test plan (TOML)")
     m.add_argument("--defect", action="append", default=[], metavar="KIND:ELEMENT",

@@ -43,6 +43,7 @@ class Server:
     def __init__(self, tmp: Path, base: str = "") -> None:
         """Write the configuration, start the server and wait until it is ready."""
         self.can_port, self.modbus_port = free_port(), free_port()
+        self.doip_port, self.doip_udp_port = free_port(), free_port()
         self.control = f"tcp://127.0.0.1:{free_port()}"
         self.log = tmp / "timing.bstl"
         self.tmp = tmp
@@ -53,6 +54,7 @@ class Server:
             f"[socketcand]\nport = {self.can_port}\n"
             f"[modbus]\nport = {self.modbus_port}\n"
             "[opcua]\nenabled = false\n"
+            f"[doip]\ntcp_port = {self.doip_port}\nudp_port = {self.doip_udp_port}\n"
         )
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "bench_server", "run", "--config", str(cfg),
@@ -93,13 +95,19 @@ class Server:
         finally:
             s.close()
 
-    def automation(self, plan: Path, name: str) -> tuple[int, dict[str, Any], str]:
-        """Run the whole plan against this server; exit code, JSON result, console text."""
+    def automation(
+        self, plan: Path, name: str, uds: str = "can"
+    ) -> tuple[int, dict[str, Any], str]:
+        """Run the whole plan against this server; exit code, JSON result, console text.
+
+        :param uds: the UDS transport, ``can`` (ISO-TP over socketcand) or ``doip``.
+        """
+        over = ["--uds-transport", "doip", "--doip-port", str(self.doip_port)]
         out, junit = self.tmp / f"{name}.json", self.tmp / f"{name}.xml"
         p = subprocess.run(
             [sys.executable, "-m", "automation", "run", str(plan),
              "--modbus-port", str(self.modbus_port), "--can-port", str(self.can_port),
-             "--json", str(out), "--junit", str(junit)],
+             "--json", str(out), "--junit", str(junit), *(over if uds == "doip" else ())],
             capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         if not out.exists():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -53,6 +53,13 @@ class Uds(_M):
     #: retries of an idempotent request whose response did not come (P2 or P2* timeout);
     #: non-idempotent requests are never retried (docs/automation.md)
     retries: int = Field(2, ge=0)
+    #: how UDS reaches the TCU: ISO-TP on the CAN bus, or DoIP (ISO 13400-2) over TCP
+    transport: Literal["can", "doip"] = "can"
+    doip_host: str = "127.0.0.1"
+    doip_port: int = 13400
+    #: the TCU's DoIP logical address, and the tester's source address (0x0E00-0x0FFF)
+    doip_address: int = 0x07E1
+    tester_address: int = 0x0E00
 
 
 class Init(_M):
