@@ -374,7 +374,7 @@ class Tcu:
         if u.transport == "doip":
             try:
                 conn = doip.connection(u)
-            except OSError as err:
+            except (OSError, ImportError) as err:
                 raise BenchError(f"cannot reach the TCU over DoIP: {err}") from err
         else:
             address = isotp.Address(

@@ -19,7 +19,8 @@ if TYPE_CHECKING:
 def connection(u: Uds) -> BaseConnection:
     """Return a udsoncan connection over a new, routing-activated DoIP socket.
 
-    :raises ConnectionError: the entity cannot be reached or refused the activation (OSError).
+    :raises OSError: the entity cannot be reached or refused the activation.
+    :raises ImportError: doipclient is not installed (requirements-dev.lock pins it).
     """
     from doipclient.client import DoIPClient
     from doipclient.connectors import DoIPClientUDSConnector

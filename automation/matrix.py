@@ -40,8 +40,11 @@ def free_port() -> int:
 class Server:
     """``bench-server run`` on free loopback ports (a subprocess), with its control socket."""
 
-    def __init__(self, tmp: Path, base: str = "") -> None:
-        """Write the configuration, start the server and wait until it is ready."""
+    def __init__(self, tmp: Path, base: str = "", doip: str = "") -> None:
+        """Write the configuration, start the server and wait until it is ready.
+
+        :param base: TOML put first; :param doip: lines of its ``[doip]`` section.
+        """
         self.can_port, self.modbus_port = free_port(), free_port()
         self.doip_port, self.doip_udp_port = free_port(), free_port()
         self.control = f"tcp://127.0.0.1:{free_port()}"
@@ -54,7 +57,7 @@ class Server:
             f"[socketcand]\nport = {self.can_port}\n"
             f"[modbus]\nport = {self.modbus_port}\n"
             "[opcua]\nenabled = false\n"
-            f"[doip]\ntcp_port = {self.doip_port}\nudp_port = {self.doip_udp_port}\n"
+            f"[doip]\ntcp_port = {self.doip_port}\nudp_port = {self.doip_udp_port}\n{doip}\n"
         )
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "bench_server", "run", "--config", str(cfg),

@@ -75,6 +75,8 @@ RUN_OPTIONS: tuple[Option, ...] = (
     Option("--telemetry", "telemetry.endpoint", "ZeroMQ PUB bind address", metavar="ENDPOINT"),
     Option("--control", "control.endpoint", "ZeroMQ REP bind address", metavar="ENDPOINT"),
     Option("--socketcand-port", "socketcand.port", "socketcand TCP port", int, "PORT"),
+    Option("--doip-port", "doip.tcp_port", "DoIP TCP_DATA port; 0 = any", int, "PORT"),
+    Option("--no-doip", "doip.enabled", "no DoIP entity", const=False),
     Option("--can-interface", "can.interface", "python-can interface", metavar="NAME"),
     Option("--can-channel", "can.channel", "python-can channel, e.g. vcan0", metavar="NAME"),
     Option("--modbus-port", "modbus.port", "Modbus/TCP port; 0 = any", int, "PORT"),

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import socket
 import time
 from collections import Counter, deque
 from typing import TYPE_CHECKING, Any
@@ -81,8 +82,16 @@ class DoipServer:
     async def start_udp(self) -> None:
         """Bind UDP_DISCOVERY (raises OSError when the port is taken)."""
         c = self.cfg
+        sock = socket.socket(
+            socket.AF_INET6 if ":" in c.host else socket.AF_INET, socket.SOCK_DGRAM
+        )
+        try:
+            sock.bind((c.host, c.udp_port))  # no SO_BROADCAST, no multicast group: unicast only
+        except OSError:
+            sock.close()
+            raise
         transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(
-            lambda: _Discovery(self), local_addr=(c.host, c.udp_port)
+            lambda: _Discovery(self), sock=sock
         )
         self._udp = transport
         self.udp_port = transport.get_extra_info("sockname")[1]

@@ -81,10 +81,12 @@ class RawTester:
         self.sock.close()
 
 
-def doip_connection(port: int, sa: int = 0x0E00, udp_port: int | None = None) -> Any:
-    """An open udsoncan connection over a routing-activated DoIP socket (doipclient)."""
-    kw = {} if udp_port is None else {"udp_port": udp_port}
-    client = DoIPClient("127.0.0.1", TCU, tcp_port=port, client_logical_address=sa, **kw)
+def doip_connection(port: int, sa: int = 0x0E00, oem: int | None = None) -> Any:
+    """An open udsoncan connection over a routing-activated DoIP socket (doipclient).
+
+    :param oem: the OEM-specific field of the routing activation (authentication).
+    """
+    client = DoIPClient("127.0.0.1", TCU, tcp_port=port, client_logical_address=sa, vm_specific=oem)
     conn = DoIPClientUDSConnector(client, close_connection=True)
     conn.open()
     return conn
