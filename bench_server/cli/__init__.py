@@ -15,7 +15,7 @@ Sub-commands::
     bench-server bench components           [--json] [--steps N] [--repeat N]
     bench-server bench plant                [--config FILE] [--json] [--seconds S] [--batch N]
     bench-server bench timing               [--config FILE] [--json] [--seconds S] [--sched C]
-    bench-server bench sweep | can | modbus [--json] ...
+    bench-server bench sweep | can | modbus | doip [--json] ...
 
 One module per command group: :mod:`.config` (check-config), :mod:`.run` (run,
 timing-report), :mod:`.audit`, :mod:`.experiment`, :mod:`.sweep`, :mod:`.bench`;

@@ -108,6 +108,19 @@ def _cmd_bench_modbus(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_doip(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import doip_bench
+
+    if args.requests < 1:
+        raise ConfigError("command line", "--requests", "must be positive")
+    runs = [
+        doip_bench.run(args.requests, p)
+        for p in (("split", "single") if args.processes == "both" else (args.processes,))
+    ]
+    _emit(runs[0] if len(runs) == 1 else {"runs": runs}, args.json)
+    return 0
+
+
 def _cmd_bench_faults(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import faults_bench
 
@@ -203,6 +216,16 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="the server's runtime.processes (both: one run each)",
     )  # fmt: skip
     mb.set_defaults(func=_cmd_bench_modbus)
+    db = bench_sub.add_parser(
+        "doip", help="UDS latency over DoIP next to CAN's (socketcand), one server, interleaved"
+    )
+    common(db, config=False, out=False)
+    db.add_argument("--requests", type=int, default=500, help="requests per kind and transport")
+    db.add_argument(
+        "--processes", choices=["split", "single", "both"], default="split",
+        help="the server's runtime.processes (both: one run each)",
+    )  # fmt: skip
+    db.set_defaults(func=_cmd_bench_doip)
     fb = bench_sub.add_parser(
         "faults", help="each communication impairment set on a live server, measured by clients"
     )
