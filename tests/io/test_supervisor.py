@@ -121,8 +121,8 @@ def test_an_endpoint_that_does_not_close_is_given_up_after_the_grace_time(
 
 def test_every_registered_kind_is_one_module_with_a_make_factory() -> None:
     assert list(endpoint.KINDS) == [
-        "faults", "can", "socketcand", "control", "modbus", "opcua", "telemetry", "record",
-        "events",
+        "faults", "can", "socketcand", "doip", "control", "modbus", "opcua", "telemetry",
+        "record", "events",
     ]  # fmt: skip
     for kind, module in endpoint.KINDS.items():
         mod = importlib.import_module(module)
@@ -131,11 +131,13 @@ def test_every_registered_kind_is_one_module_with_a_make_factory() -> None:
 
 def test_the_configuration_switches_kinds_on_in_registry_order() -> None:
     assert endpoint.enabled(load_config()) == [
-        "faults", "can", "socketcand", "control", "modbus", "opcua", "telemetry",
+        "faults", "can", "socketcand", "doip", "control", "modbus", "opcua", "telemetry",
     ]  # fmt: skip
     # the event log goes beside the run's timing log
     assert endpoint.enabled(load_config(), "t.bstl")[-1] == "events"
-    off = {k: (False, "t") for k in ("can.enabled", "modbus.enabled", "opcua.enabled")}
+    off = {
+        k: (False, "t") for k in ("can.enabled", "modbus.enabled", "opcua.enabled", "doip.enabled")
+    }
     cfg = load_config(None, {**off, "record.dir": ("out", "t")})
     assert endpoint.enabled(cfg) == ["faults", "control", "telemetry", "record", "events"]
 
