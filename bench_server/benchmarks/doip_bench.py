@@ -22,6 +22,7 @@ import random
 import socket
 import struct
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -179,11 +180,14 @@ def run(n_requests: int = 500, processes: str = "split") -> dict[str, Any]:
             "--doip-port", str(doip_port), "--control", control, "--telemetry", "tcp://127.0.0.1:*",
             "--modbus-port", "0", "--no-opcua", "--processes", processes, until="ready",
         )  # fmt: skip
+        for pipe in (proc.stdout, proc.stderr):  # read on: a full pipe would stall the server
+            threading.Thread(target=lambda f=pipe: f and f.read(), daemon=True).start()
         try:
             result: dict[str, Any] = {"processes": processes, "requests": n_requests}
             result |= measure(doip_port, can_port, n_requests)
             status = request(control, {"cmd": "status"})["result"]
             result["server_overruns"] = status["overruns"]
+            result["server_cycles"] = status["executed_cycles"]
             result["doip_status"] = status.get("doip")
         finally:
             request(control, {"cmd": "stop"})
