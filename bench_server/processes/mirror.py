@@ -68,7 +68,7 @@ class StationMirror:
         self.paused = False
         self.audit: deque[tuple[float, str, dict[str, Any]]] = deque(maxlen=200_000)
         self.uds_out: deque[bytes] = deque(maxlen=64)
-        self.uds_routed: deque[tuple[str, bytes]] = deque(maxlen=64)
+        self.uds_routed: deque[tuple[str, bytes]] = deque()  # sent on arrival: unbounded
         self.unknown_frames = 0
         self.timing: Any = None
         self.commands: list[tuple[Any, ...]] = []
