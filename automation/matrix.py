@@ -45,7 +45,7 @@ class Server:
 
         :param base: TOML put first; :param doip: lines of its ``[doip]`` section.
         """
-        self.can_port, self.modbus_port = free_port(), free_port()
+        self.can_port, self.modbus_port, self.s7_port = free_port(), free_port(), free_port()
         self.doip_port, self.doip_udp_port = free_port(), free_port()
         self.control = f"tcp://127.0.0.1:{free_port()}"
         self.log = tmp / "timing.bstl"
@@ -56,6 +56,7 @@ class Server:
             f'[control]\nendpoint = "{self.control}"\n'
             f"[socketcand]\nport = {self.can_port}\n"
             f"[modbus]\nport = {self.modbus_port}\n"
+            f"[s7]\nport = {self.s7_port}\n"
             "[opcua]\nenabled = false\n"
             f"[doip]\ntcp_port = {self.doip_port}\nudp_port = {self.doip_udp_port}\n{doip}\n"
         )
@@ -99,18 +100,19 @@ class Server:
             s.close()
 
     def automation(
-        self, plan: Path, name: str, uds: str = "can"
+        self, plan: Path, name: str, options: tuple[str, ...] = ()
     ) -> tuple[int, dict[str, Any], str]:
         """Run the whole plan against this server; exit code, JSON result, console text.
 
-        :param uds: the UDS transport, ``can`` (ISO-TP over socketcand) or ``doip``.
+        :param options: more options of ``bench-automation run`` (``--plc s7`` takes this
+            server's S7 port too, ``--uds-transport doip`` its DoIP port).
         """
-        over = ["--uds-transport", "doip", "--doip-port", str(self.doip_port)]
         out, junit = self.tmp / f"{name}.json", self.tmp / f"{name}.xml"
         p = subprocess.run(
             [sys.executable, "-m", "automation", "run", str(plan),
-             "--modbus-port", str(self.modbus_port), "--can-port", str(self.can_port),
-             "--json", str(out), "--junit", str(junit), *(over if uds == "doip" else ())],
+             "--modbus-port", str(self.modbus_port), "--s7-port", str(self.s7_port),
+             "--can-port", str(self.can_port), "--doip-port", str(self.doip_port),
+             "--json", str(out), "--junit", str(junit), *options],
             capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         if not out.exists():

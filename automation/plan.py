@@ -27,6 +27,18 @@ class Modbus(_M):
     backoff_s: float = Field(0.05, ge=0.0)
 
 
+class S7(_M):
+    """The bench PLC's S7 server (ISO-on-TCP), used instead of Modbus with ``plc = "s7"``."""
+
+    host: str = "127.0.0.1"
+    port: int = 102
+    rack: int = 0
+    slot: int = 1
+    #: tries per request, as for Modbus (every request of the automation is idempotent)
+    attempts: int = Field(3, ge=1)
+    backoff_s: float = Field(0.05, ge=0.0)
+
+
 class Can(_M):
     """The CAN bus and the command/status frames of the DBC."""
 
@@ -209,7 +221,10 @@ class Plan(_M):
     gears: dict[str, tuple[str, ...]]
     ratios: dict[str, float]
     procedures: tuple[str, ...]
+    #: the PLC's protocol: Modbus/TCP (``[modbus]``) or S7 (``[s7]``)
+    plc: Literal["modbus", "s7"] = "modbus"
     modbus: Modbus = Modbus()
+    s7: S7 = S7()
     can: Can
     uds: Uds = Uds()
     init: Init = Init()

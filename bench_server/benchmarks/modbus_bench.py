@@ -20,11 +20,8 @@ is counted late when its send slipped more than one period (the client itself fe
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
 import json
-import os
-import socket
 import struct
 import subprocess
 import sys
@@ -33,21 +30,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bench_server.benchmarks.common import control as request
-from bench_server.benchmarks.common import free_port
+from bench_server.benchmarks.common import cpu_s, cycle_phase, free_port, paced_load, pct_ms
 
 REGISTERS = 50
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process so far (Linux /proc)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return float("nan")
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def tag_map(element_names: tuple[str, ...], shaft_names: tuple[str, ...]) -> str:
@@ -63,75 +49,15 @@ def tag_map(element_names: tuple[str, ...], shaft_names: tuple[str, ...]) -> str
     )
 
 
-async def _client(
-    port: int, rate_hz: float, t_start: float, n: int, unit: int, out: dict[str, Any]
-) -> None:
-    reader, writer = await asyncio.open_connection("127.0.0.1", port)
-    sock = writer.get_extra_info("socket")
-    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    period = 1.0 / rate_hz
-    n_resp = 9 + 2 * REGISTERS
-    tid = 0
-    try:
-        for k in range(n):
-            due = t_start + k * period
-            now = time.perf_counter()
-            if due > now:
-                await asyncio.sleep(due - now)
-            tid = (tid + 1) & 0xFFFF
-            req = struct.pack(">HHHBBHH", tid, 0, 6, unit, 4, 0, REGISTERS)
-            t0 = time.perf_counter()
-            if t0 - due > period:
-                out["late_sends"] += 1
-            writer.write(req)
-            resp = await reader.readexactly(n_resp)
-            t1 = time.perf_counter()
-            rtid, _, _, _, fc, nbytes = struct.unpack(">HHHBBB", resp[:9])
-            if rtid != tid or fc != 4 or nbytes != 2 * REGISTERS:
-                out["bad_responses"] += 1
-            out["latency_s"].append(t1 - t0)
-    except (OSError, asyncio.IncompleteReadError) as err:
-        out["errors"].append(f"{type(err).__name__}: {err}")
-    finally:
-        writer.close()
-        with contextlib.suppress(OSError):
-            await writer.wait_closed()
-
-
-async def _load(port: int, clients: int, rate_hz: float, seconds: float) -> dict[str, Any]:
-    out: dict[str, Any] = {"latency_s": [], "late_sends": 0, "bad_responses": 0, "errors": []}
-    t_start = time.perf_counter() + 0.2
-    n = round(seconds * rate_hz)
-    await asyncio.gather(
-        *(
-            # spread the clients over the period, as independent pollers would be
-            _client(port, rate_hz, t_start + i / (clients * rate_hz), n, 1, out)
-            for i in range(clients)
-        )
-    )
-    return out
-
-
-def _pct_ms(values_s: list[float]) -> dict[str, float | int | None]:
-    if not values_s:
-        return {"n": 0, "p50_ms": None, "p99_ms": None, "p999_ms": None, "max_ms": None}
-    v = np.asarray(values_s) * 1e3
-    q = np.percentile(v, [50.0, 99.0, 99.9])
-    return {"n": int(v.size), "p50_ms": float(q[0]), "p99_ms": float(q[1]),
-            "p999_ms": float(q[2]), "max_ms": float(v.max())}  # fmt: skip
-
-
-def _phase(recs: Any, first: int, last: int) -> dict[str, Any]:
-    sel = recs[(recs["index"] >= first) & (recs["index"] < last)]
-    ex = sel["exec_ns"].astype(np.float64) / 1e3
-    lat = sel["latency_ns"].astype(np.float64) / 1e3
-    return {
-        "cycles": int(sel.size),
-        "overruns": int(sel["overrun"].sum()),
-        "exec_p50_us": float(np.percentile(ex, 50)) if ex.size else None,
-        "exec_p99_us": float(np.percentile(ex, 99)) if ex.size else None,
-        "wake_latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
-    }
+async def _read_registers(
+    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, k: int
+) -> bool:
+    """FC04 of the ``REGISTERS`` input registers; whether the answer matches the request."""
+    tid = (k + 1) & 0xFFFF
+    writer.write(struct.pack(">HHHBBHH", tid, 0, 6, 1, 4, 0, REGISTERS))
+    resp = await reader.readexactly(9 + 2 * REGISTERS)
+    rtid, _, _, _, fc, nbytes = struct.unpack(">HHHBBB", resp[:9])
+    return bool(rtid == tid and fc == 4 and nbytes == 2 * REGISTERS)
 
 
 def run(
@@ -189,19 +115,19 @@ def run(
                 res["error"] = f"server did not start: {proc.stderr.read()[-2000:]}"
                 return res
             time.sleep(1.0)  # past the start-up cycles
-            cpu = [_cpu_s(proc.pid)]
+            cpu = [cpu_s(proc.pid)]
             c0 = request(control, {"cmd": "status"})["result"]["cycle"]
             time.sleep(seconds)
             c1 = request(control, {"cmd": "status"})["result"]["cycle"]
-            cpu.append(_cpu_s(proc.pid))
-            load = asyncio.run(_load(port, clients, rate_hz, seconds))
+            cpu.append(cpu_s(proc.pid))
+            load = asyncio.run(paced_load(port, clients, rate_hz, seconds, _read_registers))
             st = request(control, {"cmd": "status"})["result"]
             c2 = st["cycle"]
-            cpu.append(_cpu_s(proc.pid))
+            cpu.append(cpu_s(proc.pid))
             res["modbus_counters"] = st["plc"]["fieldbus"]["ModbusEndpoint"]
             time.sleep(seconds)
             c3 = request(control, {"cmd": "status"})["result"]["cycle"]
-            cpu.append(_cpu_s(proc.pid))
+            cpu.append(cpu_s(proc.pid))
             request(control, {"cmd": "stop"})
             proc.wait(30)
         finally:
@@ -210,14 +136,14 @@ def run(
                 proc.wait()
         _, recs = read_log(log)
     lat = load["latency_s"]
-    res["latency"] = _pct_ms(lat)
+    res["latency"] = pct_ms(lat)
     res["requests_per_s"] = len(lat) / seconds
     res["late_sends"] = load["late_sends"]
     res["bad_responses"] = load["bad_responses"]
     res["client_errors"] = load["errors"]
-    res["idle_before"] = _phase(recs, c0, c1)
-    res["load"] = _phase(recs, c1, c2)
-    res["idle_after"] = _phase(recs, c2, c3)
+    res["idle_before"] = cycle_phase(recs, c0, c1)
+    res["load"] = cycle_phase(recs, c1, c2)
+    res["idle_after"] = cycle_phase(recs, c2, c3)
     for name, (a, b) in zip(
         ("idle_before", "load", "idle_after"), itertools.pairwise(cpu), strict=True
     ):

@@ -31,7 +31,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 
 def test_the_smoke_plan_passes_with_uds_over_doip(server: Server) -> None:
-    code, res, text = server.automation(PLAN, "doip", uds="doip")
+    code, res, text = server.automation(PLAN, "doip", ("--uds-transport", "doip"))
     assert code == 0, text
     assert res["passed"], text
     doip = server.request({"cmd": "status"})["result"]["doip"]
