@@ -2,7 +2,7 @@
 
 A ``bench-server run`` with ``runtime.processes = "single"``, short timers (initial
 inactivity 1 s, general inactivity 3 s), a routing activation that needs the OEM field
-0x12345678 and room for two activated testers.
+0x12345678, room for two activated testers and 1 KiB of requests waiting for the cycle.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import can
 import pytest
 
 from automation.matrix import Server
-from tests.helpers.doip import TCU, RawTester, activation, doip_connection, msg
+from tests.helpers.doip import TCU, RawTester, activation, diag, doip_connection, msg
 from tests.io.test_doip import MASK, exchange
 
 if TYPE_CHECKING:
@@ -34,7 +34,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         tmp_path_factory.mktemp("doip-timers"),
         base='[runtime]\nprocesses = "single"\n',
         doip=f"initial_inactivity_s = 1.0\ngeneral_inactivity_s = 3.0\nauthentication = {OEM}\n"
-        "max_testers = 2\n",
+        "max_testers = 2\nbuffer_bytes = 1024\n",
     )
     yield s
     s.stop()
@@ -64,6 +64,17 @@ def test_general_inactivity_closes_a_silent_socket(server: Server) -> None:
     t0 = time.monotonic()
     assert t.is_closed(6.0)
     assert 2.5 < time.monotonic() - t0 < 4.5
+
+
+def test_a_request_larger_than_the_free_buffer_is_out_of_memory(server: Server) -> None:
+    t = RawTester(server.doip_port)
+    assert t.activate(0x0E32, oem=OEM) == _ra(0x0E32, 0x10)
+    t.send(diag(0x0E32, TCU, b"\x22" + bytes(2000)))  # 2004 bytes: below 4099, above 1024
+    assert t.recv() == msg(0x0000, b"\x03")  # discarded; the socket goes on
+    t.send(diag(0x0E32, TCU, b"\x3e\x00"))
+    assert t.recv() == msg(0x8002, bytes.fromhex("07e10e3200"))
+    assert t.recv() == msg(0x8001, bytes.fromhex("07e10e32") + b"\x7e\x00")
+    t.close()
 
 
 def test_missing_authentication_keeps_the_socket_open(server: Server) -> None:
