@@ -37,6 +37,18 @@ def free_port() -> int:
         return port
 
 
+def free_ports(n: int) -> list[int]:
+    """Return ``n`` distinct TCP ports free on 127.0.0.1 (all held until each is chosen)."""
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 class Server:
     """``bench-server run`` on free loopback ports (a subprocess), with its control socket."""
 
@@ -45,9 +57,10 @@ class Server:
 
         :param base: TOML put first; :param doip: lines of its ``[doip]`` section.
         """
-        self.can_port, self.modbus_port, self.s7_port = free_port(), free_port(), free_port()
-        self.doip_port, self.doip_udp_port = free_port(), free_port()
-        self.control = f"tcp://127.0.0.1:{free_port()}"
+        ports = free_ports(6)  # distinct: two calls of free_port() may return the same one
+        self.can_port, self.modbus_port, self.s7_port = ports[:3]
+        self.doip_port, self.doip_udp_port = ports[3:5]
+        self.control = f"tcp://127.0.0.1:{ports[5]}"
         self.log = tmp / "timing.bstl"
         self.tmp = tmp
         cfg = tmp / "bench.toml"

@@ -35,6 +35,10 @@ if TYPE_CHECKING:
     from bench_server.station import Station
 
 
+#: negative response codes not sent to a functionally addressed request (ISO 14229-1)
+SUPPRESSED = frozenset({0x11, 0x12, 0x31, 0x7E, 0x7F})
+
+
 class Tester:
     """One TCP_DATA socket and what the entity knows of it."""
 
@@ -66,7 +70,7 @@ class DoipServer:
         self.eid, self.gid = bytes.fromhex(cfg.eid), bytes.fromhex(cfg.gid)
         self.tcp_port, self.udp_port = cfg.tcp_port, cfg.udp_port
         self.testers: dict[int, Tester] = {}
-        self.requests: deque[tuple[Tester, bytes]] = deque()
+        self.requests: deque[tuple[bytes, str]] = deque()  # UDS request, its channel
         self.queued_bytes = 0
         self.counters: Counter[str] = Counter()
         self._ids = itertools.count(1)
@@ -104,11 +108,18 @@ class DoipServer:
             t.last_s = time.monotonic()
 
     def respond(self, channel: str, response: bytes) -> None:
-        """Send one UDS response to the tester whose channel it is (gone: dropped, counted)."""
-        n = int(channel.removeprefix("doip:")) if channel.startswith("doip:") else -1
-        t = self.testers.get(n)
+        """Send one UDS response to the tester whose channel it is (gone: dropped, counted).
+
+        A functionally addressed request's channel ends in ``:f``: its negative responses
+        0x11, 0x12, 0x31, 0x7E and 0x7F are not sent (ISO 14229-1, functional addressing).
+        """
+        _, n, *fn = channel.split(":") if channel.startswith("doip:") else ("", "-1")
+        t = self.testers.get(int(n))
         if t is None or t.sa is None or t.writer.is_closing():
             self.counters["responses_dropped"] += 1
+            return
+        if fn and len(response) == 3 and response[0] == 0x7F and response[2] in SUPPRESSED:
+            self.counters["functional_suppressed"] += 1
             return
         self.send(
             t, doip.DIAGNOSTIC_MESSAGE, doip.diagnostic(self.cfg.logical_address, t.sa, response)
@@ -119,10 +130,10 @@ class DoipServer:
     def drain(self, station: Station) -> None:
         """Hand the queued requests to the station; send what it answers at once."""
         while self.requests:
-            t, data = self.requests.popleft()
+            data, channel = self.requests.popleft()
             self.queued_bytes -= len(data)
-            for r in station.uds_request(data, t.channel):
-                self.respond(t.channel, r)
+            for r in station.uds_request(data, channel):
+                self.respond(channel, r)
 
     def send_routed(self, station: Station) -> None:
         """Send the station's responses to DoIP testers (``uds_routed``)."""
@@ -255,7 +266,7 @@ class DoipServer:
             )
             return True
         self.send(t, doip.DIAGNOSTIC_ACK, doip.diagnostic_ack(ta, sa, 0x00))
-        self.requests.append((t, data))
+        self.requests.append((data, t.channel + (":f" if ta != c.logical_address else "")))
         self.queued_bytes += len(data)
         self.counters["requests"] += 1
         return True

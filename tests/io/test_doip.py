@@ -281,6 +281,13 @@ def test_diagnostic_message_ack_nack_and_the_answer(server: Server) -> None:
     t.send(diag(0x0E20, 0xE400, b"\x22\xf1\x90"))  # functional: answered from the TCU
     assert t.recv() == msg(0x8002, bytes.fromhex("e4000e2000"))
     assert t.recv() == msg(0x8001, bytes.fromhex("07e10e20") + b"\x62\xf1\x90" + VIN)
+    for req in (b"\x85\x00", b"\x22\x12\x34"):  # functional: NRC 11 / 31 are not sent
+        t.send(diag(0x0E20, 0xE400, req))
+        assert t.recv() == msg(0x8002, bytes.fromhex("e4000e2000"))
+        assert t.recv(0.5) is None
+    t.send(diag(0x0E20, TCU, b"\x85\x00"))  # physical: they are
+    assert t.recv() == msg(0x8002, bytes.fromhex("07e10e2000"))
+    assert t.recv() == msg(0x8001, bytes.fromhex("07e10e20") + b"\x7f\x85\x11")
     t.send(msg(0x0007))  # the tester asks if the entity is alive
     assert t.recv() == msg(0x0008, b"\x07\xe1")
     t.close()
