@@ -37,13 +37,30 @@ def free_port() -> int:
         return port
 
 
+def free_ports(n: int) -> list[int]:
+    """Return ``n`` distinct TCP ports free on 127.0.0.1 (all held until each is chosen)."""
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 class Server:
     """``bench-server run`` on free loopback ports (a subprocess), with its control socket."""
 
-    def __init__(self, tmp: Path, base: str = "") -> None:
-        """Write the configuration, start the server and wait until it is ready."""
-        self.can_port, self.modbus_port, self.s7_port = free_port(), free_port(), free_port()
-        self.control = f"tcp://127.0.0.1:{free_port()}"
+    def __init__(self, tmp: Path, base: str = "", doip: str = "") -> None:
+        """Write the configuration, start the server and wait until it is ready.
+
+        :param base: TOML put first; :param doip: lines of its ``[doip]`` section.
+        """
+        ports = free_ports(6)  # distinct: two calls of free_port() may return the same one
+        self.can_port, self.modbus_port, self.s7_port = ports[:3]
+        self.doip_port, self.doip_udp_port = ports[3:5]
+        self.control = f"tcp://127.0.0.1:{ports[5]}"
         self.log = tmp / "timing.bstl"
         self.tmp = tmp
         cfg = tmp / "bench.toml"
@@ -54,6 +71,7 @@ class Server:
             f"[modbus]\nport = {self.modbus_port}\n"
             f"[s7]\nport = {self.s7_port}\n"
             "[opcua]\nenabled = false\n"
+            f"[doip]\ntcp_port = {self.doip_port}\nudp_port = {self.doip_udp_port}\n{doip}\n"
         )
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "bench_server", "run", "--config", str(cfg),
@@ -100,14 +118,14 @@ class Server:
         """Run the whole plan against this server; exit code, JSON result, console text.
 
         :param options: more options of ``bench-automation run`` (``--plc s7`` takes this
-            server's S7 port too).
+            server's S7 port too, ``--uds-transport doip`` its DoIP port).
         """
         out, junit = self.tmp / f"{name}.json", self.tmp / f"{name}.xml"
         p = subprocess.run(
             [sys.executable, "-m", "automation", "run", str(plan),
              "--modbus-port", str(self.modbus_port), "--s7-port", str(self.s7_port),
-             "--can-port", str(self.can_port), "--json", str(out), "--junit", str(junit),
-             *options],
+             "--can-port", str(self.can_port), "--doip-port", str(self.doip_port),
+             "--json", str(out), "--junit", str(junit), *options],
             capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         if not out.exists():
