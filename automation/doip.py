@@ -20,7 +20,7 @@ def connection(u: Uds) -> BaseConnection:
     """Return a udsoncan connection over a new, routing-activated DoIP socket.
 
     :raises OSError: the entity cannot be reached or refused the activation.
-    :raises ImportError: doipclient is not installed (requirements-dev.lock pins it).
+    :raises ImportError: doipclient is not installed (requirements.lock pins it).
     """
     from doipclient.client import DoIPClient
     from doipclient.connectors import DoIPClientUDSConnector
