@@ -9,6 +9,7 @@ command -v busybox >/dev/null 2>&1 || need+=(busybox-static)
 command -v candump >/dev/null 2>&1 || need+=(can-utils)
 command -v mbpoll >/dev/null 2>&1 || need+=(mbpoll)
 command -v tshark >/dev/null 2>&1 || need+=(tshark)
+command -v chromium >/dev/null 2>&1 || need+=(chromium)
 [ ${#need[@]} -eq 0 ] && exit 0
 if [ "$(id -u)" -ne 0 ]; then
     echo "sysdeps: not root, not installing ${need[*]}; tests that need them will be skipped"
