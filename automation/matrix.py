@@ -70,7 +70,7 @@ class Server:
             f"[socketcand]\nport = {self.can_port}\n"
             f"[modbus]\nport = {self.modbus_port}\n"
             f"[s7]\nport = {self.s7_port}\n"
-            "[opcua]\nenabled = false\n"
+            "[opcua]\nenabled = false\n[hmi]\nenabled = false\n"
             f"[doip]\ntcp_port = {self.doip_port}\nudp_port = {self.doip_udp_port}\n{doip}\n"
         )
         self.proc = subprocess.Popen(

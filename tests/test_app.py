@@ -87,7 +87,7 @@ def test_work_order_inbox_then_plant_then_publish(params: BenchParams) -> None:
     server = HandBench(load_config(), params, TwinPlant(calls), publisher=RecordingPublisher(calls))
     loop = asyncio.new_event_loop()
     fut = loop.create_future()
-    server.control._inbox.append(
+    server.control.inbox._queue.append(
         (SetParam(cmd="set_param", name="input_torque_nm", value=80.0), fut)
     )
     calls.clear()

@@ -85,6 +85,8 @@ RUN_OPTIONS: tuple[Option, ...] = (
     Option("--no-opcua", "opcua.enabled", "no OPC UA server", const=False),
     Option("--s7-port", "s7.port", "S7 (ISO-on-TCP) port; 0 = any", int, "PORT"),
     Option("--no-s7", "s7.enabled", "no S7 server", const=False),
+    Option("--hmi-port", "hmi.port", "web HMI HTTP port; 0 = any", int, "PORT"),
+    Option("--no-hmi", "hmi.enabled", "no web HMI", const=False),
     Option("--record", "record.dir", "record plant.mf4, can.blf, can.asc, timing", metavar="DIR"),
 )
 
@@ -114,6 +116,8 @@ def _serve(
     def ready(endpoints: dict[str, str]) -> None:
         # the address: what each endpoint's description starts with
         listed = ", ".join(f"{k} {v.split(' ')[0].rstrip(',:')}" for k, v in endpoints.items())
+        if "hmi" in endpoints:  # the control token, once
+            print(f"bench-server: hmi {endpoints['hmi']}", file=sys.stderr)
         print(f"bench-server: ready: {listed or 'no endpoints'}", file=sys.stderr, flush=True)
 
     result = run_server(cfg, params, log, duration, report, config_path=config_path, ready=ready)

@@ -24,6 +24,7 @@ from bench_server.config.effects import (
     SupplyConfig,
 )
 from bench_server.config.faults import FaultsConfig
+from bench_server.config.hmi import HmiConfig
 from bench_server.config.park_lock import ParkLockConfig
 from bench_server.config.sensors import SensorsConfig
 from bench_server.config.server import (
@@ -229,6 +230,7 @@ class BenchConfig(_Model):
     faults: FaultsConfig = Field(FaultsConfig(), description="communication faults")
     sensors: SensorsConfig = Field(SensorsConfig(), description="speed sensors and encoders")
     doip: DoipConfig = Field(DoipConfig(), description="UDS over DoIP (ISO 13400-2)")
+    hmi: HmiConfig = Field(HmiConfig(), description="web HMI (HTTP and WebSocket)")
 
     solver: SolverConfig = Field(SolverConfig(), description="plant solver")
     actuator: ActuatorConfig = Field(ActuatorConfig(), description="clutch actuator")

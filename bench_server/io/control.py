@@ -19,7 +19,6 @@ serving.  The handler that applies a request runs in the server's cycle (single 
 from __future__ import annotations
 
 import asyncio
-import collections
 import json
 from typing import TYPE_CHECKING, Any
 
@@ -27,11 +26,9 @@ import zmq
 import zmq.asyncio
 
 from bench_server.config.requests import parse_request
-from bench_server.core.errors import BenchValueError
 from bench_server.io.endpoint import Endpoint, cancel, cannot_listen
+from bench_server.io.inbox import Inbox
 from bench_server.station.requests import (
-    CommClear,
-    CommFault,
     InjectFault,
     Pause,
     Request,
@@ -150,23 +147,11 @@ class ControlKind(Endpoint):
         self._ctx = ctx
         self.server: ControlServer | None = None
         self._task: asyncio.Task[None] | None = None
-        self._inbox: collections.deque[tuple[Request, asyncio.Future[dict[str, Any]]]] = (
-            collections.deque()
-        )
+        self.inbox = Inbox(ctx)
 
     async def handle(self, req: Request) -> dict[str, Any]:
         """Queue a request for the cycle and wait for its result."""
-        remote = self._ctx.remote
-        if remote is not None:  # the split mode: the cycle applies it in its process
-            if isinstance(req, CommFault | CommClear):  # the fault layer is here
-                self._comm(req, self._ctx.station)
-            applied = None if isinstance(req, Status | Stop | CommFault | CommClear) else req
-            return await remote.full_status(applied)  # type: ignore[no-any-return]
-        if isinstance(req, Status | Stop):  # the control server stops us after replying
-            return self._ctx.full_status()
-        fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
-        self._inbox.append((req, fut))
-        return await fut
+        return await self.inbox.handle(req)
 
     async def open(self) -> None:
         """Bind the REP socket and serve it."""
@@ -179,32 +164,7 @@ class ControlKind(Endpoint):
 
     def drain(self, station: Station) -> None:
         """Apply the queued requests in order; answer each (a refusal is its error)."""
-        while self._inbox:
-            req, fut = self._inbox.popleft()
-            if fut.done():  # the requester gave up
-                continue
-            try:
-                if isinstance(req, CommFault | CommClear):
-                    self._comm(req, station)
-                else:
-                    station.apply(req)
-            except ValueError as err:
-                fut.set_exception(err)
-            else:
-                fut.set_result(self._ctx.full_status())
-
-    def _comm(self, req: CommFault | CommClear, station: Station) -> None:
-        """Hand a communication-fault request to the fault layer.
-
-        :raises BenchValueError: the layer is off, the fault's endpoint is off, no such fault.
-        """
-        faults: Any = self._ctx.opened.get("faults")
-        if faults is None:
-            raise BenchValueError("the fault layer is off in this run ([faults] enabled = false)")
-        if isinstance(req, CommFault):
-            faults.add(req.fault, station)
-        else:
-            faults.clear(req.name, station)
+        self.inbox.drain(station)
 
     def describe(self) -> str:
         """Return the bound address."""

@@ -167,6 +167,11 @@ class Plc:
         """Whether the heartbeat watchdog is armed."""
         return bool(self._watching) or not self.p.heartbeat_on_first_change
 
+    @property
+    def heartbeat_age_s(self) -> float | None:
+        """Time since the heartbeat last changed, at the last scan (None: no scan yet)."""
+        return None if self._t is None else self._t - self._beat_t
+
     def values(self, cmd: PlcInputs, out: PlantOutputs | None) -> dict[str, float]:
         """Return the PLC's actual values by tag name (the read-only side of the image)."""
         m = self.mode

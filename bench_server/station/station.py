@@ -25,8 +25,7 @@ out-port                  what it gives
 :meth:`status`            the station's state (for ``status`` and the exit summary)
 ========================  =========================================================
 
-Per cycle, in this order: cyclic frames out, then what the endpoints drained in, then UDS
-timers, the CAN command, the PLC scan, the TCU step and the plant step.
+Per cycle: frames out, what the endpoints drained, UDS timers, CAN, PLC, TCU, plant.
 """
 
 from __future__ import annotations
@@ -276,6 +275,7 @@ class Station:
                 "status_word": self.plc.status_word(self.plc_in, self._plc_view(out)),
                 "oil_temperature_c": self.plc.oil_c,
                 "heartbeat_watched": self.plc.watching,
+                "heartbeat_age_s": self.plc.heartbeat_age_s,
                 "commands": vars(self.plc_in).copy(),
             },
             "uut": {

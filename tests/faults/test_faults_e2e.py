@@ -68,7 +68,7 @@ def start(tmp_path: Path, *extra: str) -> Server:
         [sys.executable, "-m", "bench_server", "run", "--config", str(cfg),
          "--timing-log", str(tmp_path / "t.bstl"), "--control", ctl,
          "--modbus-port", str(ports["modbus"]), "--socketcand-port", str(ports["socketcand"]),
-         "--s7-port", str(ports["s7"]), "--no-doip", *extra],
+         "--s7-port", str(ports["s7"]), "--no-doip", "--no-hmi", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert proc.stderr is not None

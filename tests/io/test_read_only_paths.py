@@ -202,7 +202,7 @@ async def _ask(server: HandBench, writes: list[tuple[str, Any]]) -> list[dict[st
     async def cycles() -> None:  # the cycle, run whenever a request waits for it
         k = 0
         while not stop.is_set():
-            if server.control._inbox:
+            if server.control.inbox._queue:
                 server.cycle(k)
                 k += 1
             await asyncio.sleep(0.001)

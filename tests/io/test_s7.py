@@ -72,6 +72,7 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
         f'[telemetry]\nenabled = false\n[control]\nendpoint = "{ctl}"\n[socketcand]\nport = 0\n'
         f"[modbus]\nport = {ports['modbus']}\n[s7]\nport = {ports['s7']}\n"
         f'[opcua]\nendpoint = "opc.tcp://127.0.0.1:{ports["opcua"]}"\n[doip]\nenabled = false\n'
+        "[hmi]\nenabled = false\n"
     )
     proc = subprocess.Popen(
         [sys.executable, "-m", "bench_server", "run", "--config", str(tmp / "bench.toml"),
@@ -305,7 +306,7 @@ def test_a_taken_port_stops_the_start_with_the_field_named(tmp_path: Path) -> No
         p = subprocess.run(
             [sys.executable, "-m", "bench_server", "run", "--no-opcua", "--modbus-port", "0",
              "--socketcand-port", "0", "--telemetry", f"tcp://127.0.0.1:{free_port()}",
-             "--s7-port", str(port), "--no-doip",
+             "--s7-port", str(port), "--no-doip", "--no-hmi",
              "--control", f"tcp://127.0.0.1:{free_port()}", "--duration", "1"],
             capture_output=True, text=True, timeout=120, cwd=tmp_path,
         )  # fmt: skip

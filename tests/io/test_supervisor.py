@@ -131,13 +131,21 @@ def test_every_registered_kind_is_one_module_with_a_make_factory() -> None:
 
 def test_the_configuration_switches_kinds_on_in_registry_order() -> None:
     assert endpoint.enabled(load_config()) == [
-        "faults", "can", "socketcand", "doip", "control", "modbus", "opcua", "s7", "telemetry",
+        "faults", "can", "socketcand", "doip", "control", "modbus", "opcua", "s7", "hmi",
+        "telemetry",
     ]  # fmt: skip
     # the event log goes beside the run's timing log
     assert endpoint.enabled(load_config(), "t.bstl")[-1] == "events"
     off = {
         k: (False, "t")
-        for k in ("can.enabled", "modbus.enabled", "opcua.enabled", "s7.enabled", "doip.enabled")
+        for k in (
+            "can.enabled",
+            "modbus.enabled",
+            "opcua.enabled",
+            "s7.enabled",
+            "doip.enabled",
+            "hmi.enabled",
+        )
     }
     cfg = load_config(None, {**off, "record.dir": ("out", "t")})
     assert endpoint.enabled(cfg) == ["faults", "control", "telemetry", "record", "events"]
