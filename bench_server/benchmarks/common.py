@@ -25,6 +25,18 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def free_ports(n: int) -> list[int]:
+    """Return ``n`` distinct TCP ports free on 127.0.0.1 (all held until each is chosen)."""
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def control(endpoint: str, cmd: dict[str, Any], timeout_s: float = 10.0) -> dict[str, Any]:
     """Send one request to the server's ZeroMQ control endpoint; return the reply object."""
     ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()

@@ -132,6 +132,16 @@ def _cmd_bench_s7(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_hmi(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import hmi_bench
+
+    if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.browsers < 1:
+        raise ConfigError("command line", "--seconds/--browsers", "must be positive")
+    res = hmi_bench.run(args.seconds, args.browsers)
+    _emit(res, args.json)
+    return 0 if "error" not in res and res.get("server_exit_code") == 0 else 1
+
+
 def _cmd_bench_faults(args: argparse.Namespace) -> int:
     from bench_server.benchmarks import faults_bench
 
@@ -245,6 +255,13 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     sb.add_argument("--clients", type=int, default=10, help="polling clients")
     sb.add_argument("--rate-hz", type=float, default=100.0, help="requests per client and s")
     sb.set_defaults(func=_cmd_bench_s7)
+    hb = bench_sub.add_parser(
+        "hmi", help="the cycle's wake latency and server CPU with headless browsers on the HMI"
+    )
+    common(hb, config=False, out=False)
+    hb.add_argument("--seconds", type=float, default=30.0, help="length of each phase (s)")
+    hb.add_argument("--browsers", type=int, default=3, help="headless chromium processes")
+    hb.set_defaults(func=_cmd_bench_hmi)
     fb = bench_sub.add_parser(
         "faults", help="each communication impairment set on a live server, measured by clients"
     )

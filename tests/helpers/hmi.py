@@ -13,7 +13,7 @@ import subprocess
 import sys
 from typing import TYPE_CHECKING, Any
 
-from bench_server.benchmarks.common import control, free_port
+from bench_server.benchmarks.common import control, free_ports
 from tests.helpers.wait import wait_for
 
 if TYPE_CHECKING:
@@ -29,6 +29,7 @@ class HmiBench:
     def __init__(self, proc: subprocess.Popen[str], url: str, ctl: str, tele: str) -> None:
         self.proc, self.url, self.ctl, self.tele = proc, url, ctl, tele
         self.token = TOKEN
+        self.modbus_port = self.can_port = 0  # with ``automation``: where it connects
 
     def request(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """A control-socket request that must succeed; its result."""
@@ -43,14 +44,19 @@ class HmiBench:
 
 
 @contextlib.contextmanager
-def hmi_bench(tmp: Path, extra: str = "") -> Iterator[HmiBench]:
-    """Start the server, wait until it runs, yield it; stop it cleanly (exit code 0)."""
-    port = free_port()
-    ctl, tele = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
+def hmi_bench(tmp: Path, extra: str = "", automation: bool = False) -> Iterator[HmiBench]:
+    """Start the server, wait until it runs, yield it; stop it cleanly (exit code 0).
+
+    :param extra: lines of the ``[hmi]`` section, then more sections.
+    :param automation: serve Modbus and socketcand too (on free ports), for the automation.
+    """
+    port, modbus, can, c, t = free_ports(5)
+    ctl, tele = f"tcp://127.0.0.1:{c}", f"tcp://127.0.0.1:{t}"
+    fieldbus = f"port = {modbus}" if automation else "enabled = false"
     (tmp / "bench.toml").write_text(
         f'[telemetry]\nendpoint = "{tele}"\n[control]\nendpoint = "{ctl}"\n'
-        "[socketcand]\nport = 0\n[modbus]\nenabled = false\n[opcua]\nenabled = false\n"
-        "[s7]\nenabled = false\n[doip]\nenabled = false\n"
+        f"[socketcand]\nport = {can if automation else 0}\n[modbus]\n{fieldbus}\n"
+        "[opcua]\nenabled = false\n[s7]\nenabled = false\n[doip]\nenabled = false\n"
         f'[hmi]\nport = {port}\ntoken = "{TOKEN}"\n{extra}'
     )
     proc = subprocess.Popen(
@@ -67,6 +73,7 @@ def hmi_bench(tmp: Path, extra: str = "") -> Iterator[HmiBench]:
     found = re.search(r"hmi (http://\S+/)", seen[-1])
     assert found is not None, seen[-1]
     b = HmiBench(proc, found.group(1), ctl, tele)
+    b.modbus_port, b.can_port = (modbus, can) if automation else (0, 0)
     try:
         assert wait_for(lambda: b.status()["sim_time_s"] >= 0.5)
         yield b
