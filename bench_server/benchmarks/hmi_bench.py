@@ -1,8 +1,9 @@
 """``bench-server bench hmi``: what browsers on the web HMI cost the cycle.
 
-One ``bench-server run`` (split mode, every endpoint on, on free ports) is measured in three
-phases of ``seconds`` each: no browser, ``browsers`` headless Debian chromium processes on the
-overview page (each its own profile, the page's charts running), and no browser again. Per
+One ``bench-server run`` (split mode, every endpoint on, on free ports) is measured in four
+phases of ``seconds`` each: no browser; ``browsers`` headless Debian chromium processes on the
+overview page (each its own profile, the page's charts running); the same and a WebSocket
+client that has stopped reading (``with_stalled``); no browser again. Per
 phase: the cycle's wake latency p99 and overruns from the timing log, the server's CPU (the
 cycle's process and the endpoints' process, from /proc), the endpoint process' RSS; with the
 browsers, the WebSocket messages and bytes each was sent (the HMI's own counters).
@@ -13,6 +14,7 @@ The goal of the issue: wake p99 with the browsers at most 1.2 times without.
 from __future__ import annotations
 
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -67,6 +69,22 @@ def _browser(exe: str, url: str, profile: Path) -> subprocess.Popen[bytes]:
         [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", url],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
+
+
+def stalled_client(host: str, port: int) -> socket.socket:
+    """Return a WebSocket client of the HMI that has done its handshake and never reads."""
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect((host, port))
+    s.sendall(
+        f"GET /ws HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
+        "Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+        "Sec-WebSocket-Version: 13\r\n\r\n".encode()
+    )
+    if s.recv(12) != b"HTTP/1.1 101":
+        s.close()
+        raise ConnectionError("the HMI refused the WebSocket")
+    return s
 
 
 def _tree_cpu_s(pid: int) -> float:
@@ -141,6 +159,13 @@ def run(seconds: float, browsers: int) -> dict[str, Any]:
                 100.0 * (sum(_tree_cpu_s(t.pid) for t in tabs) - b_cpu) / seconds / browsers
             )
             rss.append(_rss_mb(ep))
+            stalled = stalled_client("127.0.0.1", port)  # and one that stops reading
+            time.sleep(2.0)
+            mark()
+            time.sleep(seconds)
+            mark()
+            rss.append(_rss_mb(ep))
+            stalled.close()
             for t in tabs:
                 t.terminate()
             for t in tabs:
@@ -159,7 +184,8 @@ def run(seconds: float, browsers: int) -> dict[str, Any]:
                     p.kill()
                     p.wait()
         _, recs = read_log(log)
-    phases = [("without", 0, 1), ("with_browsers", 1, 2), ("without_after", 3, 4)]
+    phases = [("without", 0, 1), ("with_browsers", 1, 2), ("with_stalled", 3, 4),
+              ("without_after", 5, 6)]  # fmt: skip
     for name, a, b in phases:
         (ca, ta, _), (cb, tb, _) = marks[a], marks[b]
         ph = cycle_phase(recs, ca, cb)
@@ -168,7 +194,8 @@ def run(seconds: float, browsers: int) -> dict[str, Any]:
             "wake_p99_us": ph["wake_latency_p99_us"], "exec_p99_us": ph["exec_p99_us"],
             "server_cpu_percent": 100.0 * (tb - ta) / seconds,
         }  # fmt: skip
-    res["endpoint_rss_mb"] = {"before": rss[0], "with_browsers": rss[1], "after": rss[2]}
+    res["endpoint_rss_mb"] = dict(zip(("before", "with_browsers", "with_stalled", "after"), rss,
+                                      strict=True))  # fmt: skip
     h0, h1 = marks[1][2], marks[2][2]
     sent = [c["sent"] for c in h1["per_client"]]
     sent0 = [c["sent"] for c in h0["per_client"]]
@@ -179,7 +206,7 @@ def run(seconds: float, browsers: int) -> dict[str, Any]:
         res["bytes_per_s"] = [(b - a) / seconds for a, b in zip(nbytes0, nbytes, strict=True)]
     else:
         res["error"] = f"browsers reconnected during the phase ({len(sent0)} -> {len(sent)})"
-    res["dropped"] = h1["dropped"]
+    res["dropped"] = {"with_browsers": h1["dropped"], "with_stalled": marks[4][2]["dropped"]}
     without, with_ = res["without"], res["with_browsers"]
     base = min(without["wake_p99_us"] or 0.0, res["without_after"]["wake_p99_us"] or 0.0)
     res["ratio_p99"] = with_["wake_p99_us"] / without["wake_p99_us"] if without["wake_p99_us"] \

@@ -26,9 +26,9 @@ from typing import TYPE_CHECKING, Any
 import pytest
 import zmq
 
+from bench_server.benchmarks.hmi_bench import stalled_client
 from tests.helpers.hmi import HmiBench, hmi_bench
 from tests.helpers.wait import wait_for
-from tests.io.test_hmi_endpoint import _stalled
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -257,7 +257,8 @@ def test_a_stalled_websocket_client_costs_no_memory_and_the_browser_stays_live(
 ) -> None:
     tab = Tab(browser, bench.url + "overview")
     ep = bench.status()["processes"]["endpoint_pid"]
-    stalled = _stalled(bench.url)
+    host, port = bench.url.split("/")[2].split(":")
+    stalled = stalled_client(host, int(port))
     try:
 
         def jammed() -> dict[str, Any] | None:

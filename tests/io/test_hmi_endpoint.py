@@ -22,6 +22,7 @@ import pytest
 import zmq
 
 from bench_server.benchmarks.common import free_port
+from bench_server.benchmarks.hmi_bench import stalled_client
 from bench_server.config.loader import load_config
 from bench_server.config.plc import load_tag_map
 from bench_server.io.hmi_endpoint import TOKEN_HEADER
@@ -197,6 +198,20 @@ def test_refused_control_is_400(bench: HmiBench, body: Any, error: str) -> None:
     assert bench.status()["state"] == "running"
 
 
+def test_a_body_over_64_kib_is_413(bench: HmiBench) -> None:
+    async def big() -> int:
+        body = b'{"cmd": "pause", "pad": "' + b"x" * 70_000 + b'"}'
+        headers = {TOKEN_HEADER: bench.token}
+        async with (
+            aiohttp.ClientSession() as s,
+            s.post(bench.url + "api/control", data=body, headers=headers) as r,
+        ):
+            return r.status
+
+    assert asyncio.run(big()) == 413
+    assert bench.status()["state"] == "running"
+
+
 def test_cross_site_websocket_is_refused(bench: HmiBench) -> None:
     with pytest.raises(aiohttp.WSServerHandshakeError) as err:
         asyncio.run(_collect(bench.url, 0.2, {"Origin": "http://attacker.example"}))
@@ -205,41 +220,27 @@ def test_cross_site_websocket_is_refused(bench: HmiBench) -> None:
     assert asyncio.run(_collect(bench.url, 0.3, {"Origin": f"http://{host}"}))
 
 
-def _stalled(url: str) -> socket.socket:
-    """A WebSocket client that completes the handshake and then never reads."""
-    host, port = url.split("/")[2].split(":")
-    s = socket.socket()
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-    s.connect((host, int(port)))
-    s.sendall(
-        f"GET /ws HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
-        "Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
-        "Sec-WebSocket-Version: 13\r\n\r\n".encode()
-    )
-    assert s.recv(12) == b"HTTP/1.1 101"
-    return s
-
-
 def test_a_stalled_browser_drops_its_oldest_messages_and_the_others_go_on(
     bench: HmiBench,
 ) -> None:
-    stalled = _stalled(bench.url)
+    host, port = bench.url.split("/")[2].split(":")
+    stalled = stalled_client(host, int(port))
     try:
 
-        def stalled_client() -> dict[str, Any] | None:
+        def jammed_client() -> dict[str, Any] | None:
             per = bench.status()["hmi"]["per_client"]
             return next((c for c in per if c["dropped"] > 0), None)
 
-        assert wait_for(lambda: stalled_client() is not None, 12.0)
+        assert wait_for(lambda: jammed_client() is not None, 12.0)
         live = [m for m in collect(bench, 1.5) if m["type"] == "sample"]
-        jammed = stalled_client()
+        jammed = jammed_client()
         assert jammed is not None
-        assert jammed["queued"] <= 20
+        assert jammed["queued"] <= 20  # queue_messages of this run
         sent = jammed["sent"]
         time.sleep(0.5)
-        later = stalled_client()
+        later = jammed_client()
         assert later is not None
-        assert later["sent"] == sent
+        assert later["sent"] == sent  # it takes nothing more
         assert later["dropped"] > jammed["dropped"]
     finally:
         stalled.close()
