@@ -82,6 +82,8 @@ const HMI = (() => {
     if (!c) return;
     setText(c, up ? "live" : "disconnected");
     c.className = "badge " + (up ? "live" : "disconnected");
+    const bench = $("nav .bench");
+    if (bench) bench.classList.toggle("stale", !up); // the last known state, greyed out
   }
   function showSimTime(t) {
     if (typeof t !== "number") return;

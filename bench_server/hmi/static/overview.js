@@ -179,7 +179,7 @@
     if (!latest && tcu.gear !== undefined) setText("#v-gear", tcu.gear == null ? "—" : String(tcu.gear));
     setText("#v-tcu", tcu.command_timed_out ? "TIMED OUT" : (tcu.session ? `ok · ${tcu.session}` : "ok"));
     const dtcs = tcu.dtcs && typeof tcu.dtcs === "object" ? Object.entries(tcu.dtcs) : [];
-    fillList($("#dtcs"), dtcs, ([code, b]) => `${code}  ${hex(b)}`, "none", "alarm");
+    fillList($("#dtcs"), dtcs, ([code, b]) => `${code} ${hex(b)}`, "none", "alarm");
     const defects = (st.uut && st.uut.defects) || [];
     fillList($("#defects"), defects,
       (d) => [d.kind, d.element, d.value].filter((x) => x !== null && x !== undefined).join(" "), "none", "alarm");

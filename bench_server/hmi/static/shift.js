@@ -87,7 +87,8 @@
     setText("#f-t0", fmt(s.t0_s, 3));
     setText("#f-sync", typeof s.sync_ms === "number" ? fmt(s.sync_ms, 1) : "—");
     const t = s.t_ms || [];
-    setText("#f-span", t.length ? `${fmt(t[0], 0)} … ${fmt(t[t.length - 1], 0)} ms, dt ${fmt(s.dt_ms, 2)} ms` : "—");
+    setText("#f-span", t.length ? `${fmt(t[0], 0)} … ${fmt(t[t.length - 1], 0)}` : "—");
+    setText("#f-dt", fmt(s.dt_ms, 2));
     const w = finite(s.w_in);
     setText("#f-win", w.length ? `${fmt(w[0], 1)} / ${fmt(w[w.length - 1], 1)}` : "—");
     const tq = finite(s.t_out);
