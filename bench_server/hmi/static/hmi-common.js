@@ -7,7 +7,7 @@ const HMI = (() => {
   const handlers = {};
   let ws = null;
   let backoff = 500;
-  let lastSimTime = null;
+  let lastSampleAt = 0; // performance.now() of the last sample (its t is fresher than status')
   let infoPromise = null;
 
   // ---- formatting and DOM ----
@@ -87,7 +87,6 @@ const HMI = (() => {
   }
   function showSimTime(t) {
     if (typeof t !== "number") return;
-    lastSimTime = t;
     setText("#simtime", t.toFixed(3));
   }
   function showStatus(st) {
@@ -103,7 +102,7 @@ const HMI = (() => {
       setText(m, String(plc.mode));
       m.className = "badge " + (/FAULT|ESTOP/i.test(String(plc.mode)) ? "fault" : "");
     }
-    if (lastSimTime === null || st.state !== "running") showSimTime(st.sim_time_s);
+    if (performance.now() - lastSampleAt > 2000) showSimTime(st.sim_time_s);
   }
   function markActiveLink() {
     for (const a of document.querySelectorAll("nav .links a")) {
@@ -126,7 +125,7 @@ const HMI = (() => {
       let msg;
       try { msg = JSON.parse(ev.data); } catch { return; }
       if (!msg || typeof msg.type !== "string") return;
-      if (msg.type === "sample") showSimTime(msg.t);
+      if (msg.type === "sample") { lastSampleAt = performance.now(); showSimTime(msg.t); }
       if (msg.type === "status") showStatus(msg.status);
       dispatch(msg);
     };
