@@ -113,7 +113,7 @@
     $("#comm-param").value = p ? PARAM_DEFAULT[p] ?? "" : "";
   }
   function updateFaultNames(st) {
-    const faults = (st && st.faults && st.faults.faults) || [];
+    const faults = (st && (Array.isArray(st.faults) ? st.faults : st.faults && st.faults.faults)) || [];
     const sel = $("#comm-clear-name");
     const names = faults.map((f) => f.name || `${f.endpoint}.${f.kind}`);
     const key = names.join("\n");

@@ -138,7 +138,7 @@
       setText("#v-gear", m.gear == null ? "—" : String(m.gear));
       setText("#v-oil", fmt(m.oil, 1)); setText("#v-line", fmt(m.line, 2));
       setText("#v-park", m.park == null ? "—" : String(m.park));
-      setText("#v-k", String(m.k));
+      setText("#v-k", m.k == null ? "—" : String(m.k));
       $("#paused-note").hidden = !m.paused;
       elements.forEach((e, i) => {
         setText(`#v-p-${e}`, fmt((m.p || [])[i]));
@@ -178,12 +178,14 @@
     if (!latest && typeof plc.oil_temperature_c === "number") setText("#v-oil", fmt(plc.oil_temperature_c, 1));
     if (!latest && tcu.gear !== undefined) setText("#v-gear", tcu.gear == null ? "—" : String(tcu.gear));
     setText("#v-tcu", tcu.command_timed_out ? "TIMED OUT" : (tcu.session ? `ok · ${tcu.session}` : "ok"));
-    const dtcs = tcu.dtcs && typeof tcu.dtcs === "object" ? Object.entries(tcu.dtcs) : [];
+    // {"C10087": 80, ...}; a list of [code, status] or {code, status} is taken too
+    let dtcs = tcu.dtcs && typeof tcu.dtcs === "object" ? Object.entries(tcu.dtcs) : [];
+    if (Array.isArray(tcu.dtcs)) dtcs = tcu.dtcs.map((d) => (Array.isArray(d) ? d : [d.code ?? d.dtc ?? "?", d.status]));
     fillList($("#dtcs"), dtcs, ([code, b]) => `${code} ${hex(b)}`, "none", "alarm");
     const defects = (st.uut && st.uut.defects) || [];
     fillList($("#defects"), defects,
       (d) => [d.kind, d.element, d.value].filter((x) => x !== null && x !== undefined).join(" "), "none", "alarm");
-    const faults = (st.faults && st.faults.faults) || [];
+    const faults = Array.isArray(st.faults) ? st.faults : (st.faults && st.faults.faults) || [];
     fillList($("#faults"), faults,
       (f) => `${f.name || f.endpoint + "." + f.kind}${f.state ? " · " + f.state : ""}${f.hits != null ? " · " + f.hits + " hits" : ""}`,
       "none", "alarm");
