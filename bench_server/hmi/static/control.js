@@ -80,8 +80,6 @@
   function fillForms() {
     const gears = Array.isArray(info.gears) && info.gears.length ? info.gears : DEFAULT_GEARS;
     $("#reset-gear").replaceChildren(opt("", "(rest, no gear)"), ...gears.map((g) => opt(String(g))));
-    const elements = Array.isArray(info.elements) ? info.elements : [];
-    $("#defect-element").replaceChildren(...elements.map((e) => opt(e)));
     defects = (Array.isArray(info.defects) ? info.defects : []).filter((d) => d.kind !== "none");
     $("#defect-kind").replaceChildren(...defects.map((d) => opt(d.kind)));
     onDefectKind();
@@ -91,14 +89,21 @@
   }
   function onDefectKind() {
     const d = defects.find((x) => x.kind === $("#defect-kind").value);
-    $("#defect-element").disabled = !(d && d.element);
+    // what the defect may name: its own `targets` (sensors, park, pump) or the elements
+    const targets = d && Array.isArray(d.targets) ? d.targets : (Array.isArray(info.elements) ? info.elements : []);
+    const sel = $("#defect-element"), keep = sel.value;
+    sel.replaceChildren(...targets.map((e) => opt(e)));
+    if (targets.includes(keep)) sel.value = keep;
+    sel.disabled = !(d && d.element);
     $("#defect-value").value = d && d.value !== null && d.value !== undefined ? d.value : "";
     setText("#defect-doc", d && d.doc ? d.doc : "");
   }
   function onCommEndpoint() {
     const cf = info.comm_faults || {};
+    const ep = $("#comm-endpoint").value;
     let kinds = cf.kinds || [];
-    if (!Array.isArray(kinds)) kinds = kinds[$("#comm-endpoint").value] || []; // per-endpoint map
+    if (cf.by_endpoint && Array.isArray(cf.by_endpoint[ep])) kinds = cf.by_endpoint[ep]; // optional key
+    else if (!Array.isArray(kinds)) kinds = kinds[ep] || [];
     $("#comm-kind").replaceChildren(...kinds.map((k) => opt(k)));
     onCommKind();
   }

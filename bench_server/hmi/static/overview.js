@@ -201,7 +201,7 @@
     } catch (e) {
       console.warn("HMI: /api/info unavailable, using defaults", e.message);
     }
-    ring = new Ring(MAX_WINDOW_S * rate + rate, 5 + 2 * elements.length);
+    ring = new Ring(Math.ceil(MAX_WINDOW_S * rate + rate), 5 + 2 * elements.length);
     buildReadouts();
     makeCharts();
     $("#window").addEventListener("change", (ev) => { windowS = +ev.target.value || 30; draw(); });

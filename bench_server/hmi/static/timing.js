@@ -4,14 +4,15 @@
 (() => {
   const { $, fmt, setText, el } = HMI;
   const MAX_WINDOW_S = 60;
-  // display bins: log-spaced, 10 per decade, 1 µs .. 100 ms (values outside go to the end bins)
-  const BIN_LO = 0, BIN_HI = 5, PER_DECADE = 10;
+  // display bins: log-spaced, 10 per decade, 1 µs .. 1 s (values outside go to the end bins)
+  const BIN_LO = 0, BIN_HI = 6, PER_DECADE = 10;
   const NBINS = (BIN_HI - BIN_LO) * PER_DECADE;
-  // fine bins for the since-open percentiles: 100 per decade (about 1 % wide), 0.1 µs .. 1 s
-  const FINE_LO = -1, FINE_HI = 6, FINE_PER = 100;
+  // fine bins for the since-open percentiles: 100 per decade (about 2 % wide), 0.1 µs .. 10 s
+  const FINE_LO = -1, FINE_HI = 7, FINE_PER = 100;
   const NFINE = (FINE_HI - FINE_LO) * FINE_PER;
   const UNITS = { modbus: "req/s", s7: "req/s", opcua: "writes/s", can_rx: "frames/s", can_tx: "frames/s",
-    doip: "req/s", control: "req/s", hmi_clients: "clients" };
+    socketcand: "frames/s", telemetry: "msgs/s", hmi: "msgs/s", doip: "req/s", control: "req/s",
+    hmi_clients: "clients" };
 
   let cycleHz = 1000;
   let win = "60";
@@ -56,7 +57,11 @@
       if (e > 0 && !(all.exeMax >= e)) all.exeMax = e;
       all.n++; all.ovr += o; all.skp += s;
       const b = Math.floor((k0 + i) / perBucket);
-      if (curBucket !== null && b !== curBucket) { pushStrip(curBucket, curMax); curMax = -Infinity; }
+      if (curBucket !== null && b !== curBucket) {
+        pushStrip(curBucket, curMax);
+        if (b > curBucket + 1) pushStrip(curBucket + 1, NaN); // cycles missing: a gap, not a line
+        curMax = -Infinity;
+      }
       curBucket = b;
       if (l > curMax) curMax = l;
     }
@@ -97,9 +102,9 @@
         lat: [pctFine(all.latFine, all.n, 0.5), pctFine(all.latFine, all.n, 0.99), all.latMax],
         exe: [pctFine(all.exeFine, all.n, 0.5), pctFine(all.exeFine, all.n, 0.99), all.exeMax],
       };
-      setText("#pct-note", "since open: p50/p99 from 1 %-wide bins; max exact");
+      setText("#pct-note", "since open: p50/p99 from 2 %-wide bins; max exact");
     } else {
-      count = Math.min(n, +win * cycleHz);
+      count = Math.min(n, Math.round(+win * cycleHz));
       const l = tail(lat, count).filter((v) => !Number.isNaN(v)).sort();
       const e = tail(exe, count).filter((v) => !Number.isNaN(v)).sort();
       latH = histOf(l); exeH = histOf(e);
@@ -127,9 +132,9 @@
     const tEnd = stripN ? stripT[(stripHead - 1 + STRIP_N) % STRIP_N] : 0;
     for (let i = 0; i < stripN; i++) {
       const j = (start + i) % STRIP_N;
-      if (stripT[j] >= tEnd - span) { xs.push(stripT[j]); ys.push(stripV[j]); }
+      if (stripT[j] >= tEnd - span) { xs.push(stripT[j]); ys.push(Number.isNaN(stripV[j]) ? null : stripV[j]); }
     }
-    stripSpan = [tEnd - span, tEnd];
+    stripSpan = tEnd < span ? [0, span] : [tEnd - span, tEnd];
     charts.strip.setData([xs, ys]);
   }
   let stripSpan = [0, 60];
@@ -141,7 +146,7 @@
     const bars = uPlot.paths.bars({ size: [0.9, 100], align: 0 });
     // label the decades only (uPlot's log splits include the 2..9 multiples)
     const decade = (v) => Math.abs(Math.log10(v) - Math.round(Math.log10(v))) < 1e-6;
-    const xvals = (u, splits) => splits.map((v) => (!decade(v) ? "" : v >= 1000 ? v / 1000 + " ms" : v + " µs"));
+    const xvals = (u, splits) => splits.map((v) => (!decade(v) ? "" : v >= 1e6 ? v / 1e6 + " s" : v >= 1000 ? v / 1000 + " ms" : v + " µs"));
     const yvals = (u, splits) => splits.map((v) => (decade(v) ? v.toLocaleString("en") : ""));
     const hist = (name, label, color) => HMI.plot($(`[data-chart="${name}"]`), {
       title: label + " histogram",
@@ -194,7 +199,7 @@
     } catch (e) {
       console.warn("HMI: /api/info unavailable, using defaults", e.message);
     }
-    cap = MAX_WINDOW_S * cycleHz;
+    cap = Math.ceil(MAX_WINDOW_S * cycleHz);
     lat = new Float64Array(cap).fill(NaN); exe = new Float64Array(cap).fill(NaN);
     ovr = new Uint16Array(cap); skp = new Uint16Array(cap);
     makeCharts();
