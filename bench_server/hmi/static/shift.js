@@ -21,12 +21,14 @@
         ctx.setLineDash([5, 4]);
         ctx.lineWidth = 1;
         ctx.font = `${11 * devicePixelRatio}px system-ui, sans-serif`;
+        ctx.textAlign = "left";
+        ctx.textBaseline = "top";
         for (const [x, color, text] of marks) {
           const px = Math.round(u.valToPos(x, "x", true));
           if (px < bbox.left || px > bbox.left + bbox.width) continue;
           ctx.strokeStyle = color; ctx.fillStyle = color;
           ctx.beginPath(); ctx.moveTo(px, bbox.top); ctx.lineTo(px, bbox.top + bbox.height); ctx.stroke();
-          ctx.fillText(text, px + 4 * devicePixelRatio, bbox.top + 12 * devicePixelRatio);
+          ctx.fillText(text, px + 4 * devicePixelRatio, bbox.top + 2 * devicePixelRatio);
         }
         ctx.restore();
       }],
