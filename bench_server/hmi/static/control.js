@@ -118,7 +118,8 @@
     $("#comm-param").value = p ? PARAM_DEFAULT[p] ?? "" : "";
   }
   function updateFaultNames(st) {
-    const faults = (st && (Array.isArray(st.faults) ? st.faults : st.faults && st.faults.faults)) || [];
+    const all = (st && (Array.isArray(st.faults) ? st.faults : st.faults && st.faults.faults)) || [];
+    const faults = all.filter((f) => f.state !== "ended");
     const sel = $("#comm-clear-name");
     const names = faults.map((f) => f.name || `${f.endpoint}.${f.kind}`);
     const key = names.join("\n");

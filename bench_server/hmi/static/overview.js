@@ -184,8 +184,11 @@
     fillList($("#dtcs"), dtcs, ([code, b]) => `${code} ${hex(b)}`, "none", "alarm");
     const defects = (st.uut && st.uut.defects) || [];
     fillList($("#defects"), defects,
-      (d) => [d.kind, d.element, d.value].filter((x) => x !== null && x !== undefined).join(" "), "none", "alarm");
-    const faults = Array.isArray(st.faults) ? st.faults : (st.faults && st.faults.faults) || [];
+      (d) => [d.kind, d.element, d.value ?? d.factor].filter((x) => x !== null && x !== undefined).join(" "),
+      "none", "alarm");
+    // the fault layer keeps ended faults in its list; only pending and active ones are shown
+    const all = Array.isArray(st.faults) ? st.faults : (st.faults && st.faults.faults) || [];
+    const faults = all.filter((f) => f.state !== "ended");
     fillList($("#faults"), faults,
       (f) => `${f.name || f.endpoint + "." + f.kind}${f.state ? " · " + f.state : ""}${f.hits != null ? " · " + f.hits + " hits" : ""}`,
       "none", "alarm");
