@@ -174,9 +174,6 @@ const HMI = (() => {
     ro.observe(container);
     return u;
   }
-  // y-axis number format with a sensible number of decimals for the tick step.
-  const ticks = (u, splits) => splits.map((v) => (v === null ? "" : +v.toPrecision(6)).toString());
-
   function start() {
     takeTokenFromUrl();
     markActiveLink();
@@ -186,5 +183,5 @@ const HMI = (() => {
   }
 
   return { $, fmt, hex, setText, el, fillList, token, setToken, getJSON, info, on, start,
-    throttledFrame, plot, axis, ticks, COLORS, showStatus };
+    throttledFrame, plot, axis, COLORS, showStatus };
 })();

@@ -116,7 +116,7 @@
     }
   }
 
-  // ---- sample in: ring + readouts (the readouts are cheap, the charts wait for the frame) ----
+  // ---- sample in: into the ring; readouts and charts follow at the next frame (<= 20 Hz) ----
   function onSample(m) {
     if (ring.n && m.t < ring.last(0) - 1e-9) ring.clear(); // reset: sim time went back
     latest = m;
