@@ -97,9 +97,15 @@ def _tree_cpu_s(pid: int) -> float:
     return total + sum(_tree_cpu_s(int(k)) for k in kids)
 
 
-def run(seconds: float, browsers: int) -> dict[str, Any]:
-    """Measure the three phases; return the JSON document (``error`` if it could not)."""
-    res: dict[str, Any] = {"seconds_per_phase": seconds, "browsers": browsers}
+def run(seconds: float, browsers: int, fifo: int | None = None) -> dict[str, Any]:
+    """Measure the four phases; return the JSON document (``error`` if it could not).
+
+    :param fifo: the cycle's SCHED_FIFO priority (None: SCHED_OTHER, the default server).
+    """
+    res: dict[str, Any] = {
+        "seconds_per_phase": seconds, "browsers": browsers,
+        "sched": "other" if fifo is None else f"fifo {fifo}",
+    }  # fmt: skip
     exe = chromium()
     if exe is None:
         res["error"] = "chromium not found: apt-get install chromium (Debian's package)"
@@ -111,108 +117,122 @@ def run(seconds: float, browsers: int) -> dict[str, Any]:
         d = Path(tmp)
         cfg, ctl, port = _config(d)
         log = d / "t.bstl"
+        rt = () if fifo is None else ("--fifo", str(fifo))
         proc = subprocess.Popen(
             [sys.executable, "-m", "bench_server", "run", "--config", str(cfg),
-             "--timing-log", str(log)],
+             "--timing-log", str(log), *rt],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        assert proc.stderr is not None
         tabs: list[subprocess.Popen[bytes]] = []
         try:
-            seen = [""]
-            while not seen[-1].startswith("bench-server: ready"):
-                seen.append(proc.stderr.readline())
-                if not seen[-1] and proc.poll() is not None:
-                    res["error"] = f"server did not start: {''.join(seen)[-2000:]}"
-                    return res
-            threading.Thread(target=proc.stderr.read, daemon=True).start()  # keep it drained
-
-            def status() -> dict[str, Any]:
-                result: dict[str, Any] = request(ctl, {"cmd": "status"})["result"]
-                return result
-
-            ep = status()["processes"]["endpoint_pid"]
-            time.sleep(1.0)  # past the start-up cycles
-            marks: list[tuple[int, float, dict[str, Any]]] = []
-
-            def mark() -> None:
-                st = status()
-                marks.append((st["cycle"], cpu_s(proc.pid) + cpu_s(ep), st["hmi"]))
-
-            mark()
-            time.sleep(seconds)
-            rss = [_rss_mb(ep)]
-            url = f"http://127.0.0.1:{port}/overview"
-            tabs = [_browser(exe, url, d / f"profile{i}") for i in range(browsers)]
-            deadline = time.monotonic() + 60.0
-            while status()["hmi"]["clients"] < browsers:
-                if time.monotonic() > deadline:
-                    res["error"] = f"{browsers} browsers did not connect within 60 s"
-                    return res
-                time.sleep(0.2)
-            time.sleep(2.0)  # the pages have loaded and drawn
-            mark()
-            b_cpu = sum(_tree_cpu_s(t.pid) for t in tabs)
-            time.sleep(seconds)
-            mark()
-            res["browser_cpu_percent_each"] = (
-                100.0 * (sum(_tree_cpu_s(t.pid) for t in tabs) - b_cpu) / seconds / browsers
-            )
-            rss.append(_rss_mb(ep))
-            stalled = stalled_client("127.0.0.1", port)  # and one that stops reading
-            time.sleep(2.0)
-            mark()
-            time.sleep(seconds)
-            mark()
-            rss.append(_rss_mb(ep))
-            stalled.close()
-            for t in tabs:
-                t.terminate()
-            for t in tabs:
-                t.wait(10)
-            time.sleep(1.0)
-            mark()
-            time.sleep(seconds)
-            mark()
-            rss.append(_rss_mb(ep))
-            request(ctl, {"cmd": "stop"})
-            res["server_exit_code"] = proc.wait(30)
+            marks = _phases(res, proc, ctl, port, exe, d, seconds, browsers, tabs)
         finally:
             procs: list[subprocess.Popen[Any]] = [*tabs, proc]
             for p in procs:
                 if p.poll() is None:
                     p.kill()
                     p.wait()
+        if marks is None:
+            return res
         _, recs = read_log(log)
-    phases = [("without", 0, 1), ("with_browsers", 1, 2), ("with_stalled", 3, 4),
-              ("without_after", 5, 6)]  # fmt: skip
-    for name, a, b in phases:
-        (ca, ta, _), (cb, tb, _) = marks[a], marks[b]
+    _summary(res, marks, recs, seconds, browsers)
+    return res
+
+
+Mark = tuple[int, float, dict[str, Any]]
+
+
+def _phases(
+    res: dict[str, Any], proc: subprocess.Popen[str], ctl: str, port: int, exe: str, d: Path,
+    seconds: float, browsers: int, tabs: list[subprocess.Popen[bytes]],
+) -> dict[str, Mark] | None:  # fmt: skip
+    """Run the phases on the started server; the marks at each phase's start and end."""
+    assert proc.stderr is not None
+    seen = [""]
+    while not seen[-1].startswith("bench-server: ready"):
+        seen.append(proc.stderr.readline())
+        if not seen[-1] and proc.poll() is not None:
+            res["error"] = f"server did not start: {''.join(seen)[-2000:]}"
+            return None
+    threading.Thread(target=proc.stderr.read, daemon=True).start()  # keep it drained
+
+    def status() -> dict[str, Any]:
+        result: dict[str, Any] = request(ctl, {"cmd": "status"})["result"]
+        return result
+
+    ep = status()["processes"]["endpoint_pid"]
+    marks: dict[str, Mark] = {}
+    rss: dict[str, float | None] = {}
+
+    def phase(name: str) -> None:
+        st = status()
+        marks[name + ".start"] = (st["cycle"], cpu_s(proc.pid) + cpu_s(ep), st["hmi"])
+        time.sleep(seconds)
+        st = status()
+        marks[name + ".end"] = (st["cycle"], cpu_s(proc.pid) + cpu_s(ep), st["hmi"])
+        rss[name] = _rss_mb(ep)
+
+    time.sleep(5.0)  # past the start-up
+    phase("without")
+    url = f"http://127.0.0.1:{port}/overview"
+    tabs.extend(_browser(exe, url, d / f"profile{i}") for i in range(browsers))
+    deadline = time.monotonic() + 60.0
+    while status()["hmi"]["clients"] < browsers:
+        if time.monotonic() > deadline:
+            res["error"] = f"{browsers} browsers did not connect within 60 s"
+            return None
+        time.sleep(0.2)
+    time.sleep(3.0)  # chromium's start (a second of both cores) is over, the pages drawn
+    b_cpu = sum(_tree_cpu_s(t.pid) for t in tabs)
+    phase("with_browsers")
+    res["browser_cpu_percent_each"] = (
+        100.0 * (sum(_tree_cpu_s(t.pid) for t in tabs) - b_cpu) / seconds / browsers
+    )
+    stalled = stalled_client("127.0.0.1", port)  # and one that stops reading
+    time.sleep(2.0)
+    phase("with_stalled")
+    stalled.close()
+    for t in tabs:
+        t.terminate()
+    for t in tabs:
+        t.wait(10)
+    time.sleep(2.0)
+    phase("without_after")
+    res["endpoint_rss_mb"] = rss
+    request(ctl, {"cmd": "stop"})
+    res["server_exit_code"] = proc.wait(30)
+    return marks
+
+
+def _summary(
+    res: dict[str, Any], marks: dict[str, Mark], recs: Any, seconds: float, browsers: int
+) -> None:
+    """Each phase's figures, the ratios and the rates per browser, into ``res``."""
+    for name in ("without", "with_browsers", "with_stalled", "without_after"):
+        (ca, ta, _), (cb, tb, _) = marks[name + ".start"], marks[name + ".end"]
         ph = cycle_phase(recs, ca, cb)
         res[name] = {
             "cycles": ph["cycles"], "overruns": ph["overruns"],
             "wake_p99_us": ph["wake_latency_p99_us"], "exec_p99_us": ph["exec_p99_us"],
             "server_cpu_percent": 100.0 * (tb - ta) / seconds,
         }  # fmt: skip
-    res["endpoint_rss_mb"] = dict(zip(("before", "with_browsers", "with_stalled", "after"), rss,
-                                      strict=True))  # fmt: skip
-    h0, h1 = marks[1][2], marks[2][2]
-    sent = [c["sent"] for c in h1["per_client"]]
-    sent0 = [c["sent"] for c in h0["per_client"]]
-    nbytes = [c["bytes"] for c in h1["per_client"]]
-    nbytes0 = [c["bytes"] for c in h0["per_client"]]
-    if len(sent) == len(sent0) == browsers:
-        res["messages_per_s"] = [(b - a) / seconds for a, b in zip(sent0, sent, strict=True)]
-        res["bytes_per_s"] = [(b - a) / seconds for a, b in zip(nbytes0, nbytes, strict=True)]
+    h0, h1 = marks["with_browsers.start"][2], marks["with_browsers.end"][2]
+    c0, c1 = h0["per_client"], h1["per_client"]
+    if len(c0) == len(c1) == browsers:
+        res["messages_per_s"] = [
+            (b["sent"] - a["sent"]) / seconds for a, b in zip(c0, c1, strict=True)
+        ]
+        res["bytes_per_s"] = [
+            (b["bytes"] - a["bytes"]) / seconds for a, b in zip(c0, c1, strict=True)
+        ]
     else:
-        res["error"] = f"browsers reconnected during the phase ({len(sent0)} -> {len(sent)})"
-    res["dropped"] = {"with_browsers": h1["dropped"], "with_stalled": marks[4][2]["dropped"]}
-    without, with_ = res["without"], res["with_browsers"]
-    base = min(without["wake_p99_us"] or 0.0, res["without_after"]["wake_p99_us"] or 0.0)
-    res["ratio_p99"] = with_["wake_p99_us"] / without["wake_p99_us"] if without["wake_p99_us"] \
-        else None  # fmt: skip
-    res["ratio_p99_quieter_idle"] = with_["wake_p99_us"] / base if base else None
-    quiet_cpu = min(without["server_cpu_percent"], res["without_after"]["server_cpu_percent"])
-    res["cpu_percent_per_browser"] = (with_["server_cpu_percent"] - quiet_cpu) / browsers
+        res["error"] = f"browsers reconnected during the phase ({len(c0)} -> {len(c1)})"
+    res["dropped"] = {
+        "with_browsers": h1["dropped"] - h0["dropped"],
+        "with_stalled": marks["with_stalled.end"][2]["dropped"] - h1["dropped"],
+    }
+    without, with_ = res["without"]["wake_p99_us"], res["with_browsers"]["wake_p99_us"]
+    res["ratio_p99"] = with_ / without if without else None
+    quiet = min(res["without"]["server_cpu_percent"], res["without_after"]["server_cpu_percent"])
+    res["cpu_percent_per_browser"] = (res["with_browsers"]["server_cpu_percent"] - quiet) / browsers
     res["goals"] = {"ratio_p99_le_1_2": res["ratio_p99"] is not None and res["ratio_p99"] <= 1.2}
-    return res

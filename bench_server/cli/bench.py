@@ -137,9 +137,13 @@ def _cmd_bench_hmi(args: argparse.Namespace) -> int:
 
     if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.browsers < 1:
         raise ConfigError("command line", "--seconds/--browsers", "must be positive")
-    res = hmi_bench.run(args.seconds, args.browsers)
-    _emit(res, args.json)
-    return 0 if "error" not in res and res.get("server_exit_code") == 0 else 1
+    if not 1 <= args.fifo <= 99:
+        raise ConfigError("command line", "--fifo", "must be in 1..99")
+    fifo = {"other": (None,), "fifo": (args.fifo,), "both": (None, args.fifo)}[args.sched]
+    runs = [hmi_bench.run(args.seconds, args.browsers, f) for f in fifo]
+    _emit(runs[0] if len(runs) == 1 else {"runs": runs}, args.json)
+    ok = all("error" not in r and r.get("server_exit_code") == 0 for r in runs)
+    return 0 if ok else 1
 
 
 def _cmd_bench_faults(args: argparse.Namespace) -> int:
@@ -261,6 +265,11 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     common(hb, config=False, out=False)
     hb.add_argument("--seconds", type=float, default=30.0, help="length of each phase (s)")
     hb.add_argument("--browsers", type=int, default=3, help="headless chromium processes")
+    hb.add_argument(
+        "--sched", choices=["other", "fifo", "both"], default="other",
+        help="the cycle's scheduling class (fifo: run --fifo PRIO; both: one run each)",
+    )  # fmt: skip
+    hb.add_argument("--fifo", type=int, default=80, help="the SCHED_FIFO priority (1-99)")
     hb.set_defaults(func=_cmd_bench_hmi)
     fb = bench_sub.add_parser(
         "faults", help="each communication impairment set on a live server, measured by clients"

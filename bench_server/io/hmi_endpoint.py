@@ -7,7 +7,7 @@ It serves the static pages of :mod:`bench_server.hmi` and
 * ``GET /api/shift``: the last shift's traces (404 before the first);
 * ``GET /ws``: the stream (:mod:`~bench_server.io.hmi_stream`): ``sample`` messages at
   ``rate_hz``, ``timing`` batches five times a second, ``status`` once a second, ``shift``
-  when one has ended;
+  when one has ended; ``?topics=sample,status`` chooses (default: all);
 * ``POST /api/control``: a control request (the control socket's JSON: pause, resume,
   reset, inject_fault, comm_fault, comm_clear) with the run's token in ``X-Bench-Token``;
   without it: 403 and nothing changes.
@@ -47,6 +47,8 @@ if TYPE_CHECKING:
     from bench_server.io.endpoint import EndpointContext
     from bench_server.station import Station
 
+#: the stream's message types; a client names those it wants: ``/ws?topics=sample,status``
+TOPICS = frozenset({"sample", "timing", "status", "shift"})
 #: the pages, each ``static/<name>.html``
 PAGES = ("overview", "timing", "control", "shift")
 #: the control requests the HMI takes (the others are the control socket's)
@@ -88,9 +90,12 @@ class Client:
     :param maxlen: messages it may fall behind by; beyond, the oldest are dropped.
     """
 
-    def __init__(self, ws: web.WebSocketResponse, request: web.Request, maxlen: int) -> None:
+    def __init__(
+        self, ws: web.WebSocketResponse, request: web.Request, maxlen: int, topics: frozenset[str]
+    ) -> None:
         """Nothing sent yet; :meth:`run` sends."""
         self.ws = ws
+        self.topics = topics
         self.request = request
         self.queue: deque[str] = deque(maxlen=maxlen)
         self.wake = asyncio.Event()
@@ -115,11 +120,18 @@ class Client:
                 self.sent += 1
                 self.bytes += len(msg)
 
+    def held_bytes(self) -> int:
+        """Bytes held for this browser: its queue and the connection's write buffer."""
+        transport = self.request.transport
+        buffered = transport.get_write_buffer_size() if transport is not None else 0
+        return sum(len(m) for m in self.queue) + buffered
+
     def counters(self) -> dict[str, Any]:
-        """Messages and bytes sent, dropped, queued, and the connection's age."""
+        """Messages and bytes sent, dropped, queued and held, and the connection's age."""
         return {
             "sent": self.sent, "bytes": self.bytes, "dropped": self.dropped,
-            "queued": len(self.queue), "age_s": round(time.monotonic() - self.since, 1),
+            "queued": len(self.queue), "held_bytes": self.held_bytes(),
+            "age_s": round(time.monotonic() - self.since, 1),
         }  # fmt: skip
 
 
@@ -137,7 +149,10 @@ class HmiKind(Endpoint):
         params = ctx.station.params
         self._decimation = max(1, round(1.0 / (self._cfg.rate_hz * params.cycle_s)))
         self._timing_every = max(1, round(TIMING_PERIOD_S / params.cycle_s))
-        self.shift = hmi_stream.ShiftCapture(tuple(params.train.element_names), params.cycle_s)
+        gears = {frozenset(g.elements): name for name, g in params.train.gears.items()}
+        self.shift = hmi_stream.ShiftCapture(
+            tuple(params.train.element_names), params.cycle_s, gears
+        )
         self._timing = hmi_stream.TimingBatch()
         self.clients: dict[int, Client] = {}
         self._inbox: Inbox | None = None  # own inbox: only without the control socket
@@ -147,6 +162,7 @@ class HmiKind(Endpoint):
         self._last_status: str | None = None
         self.address = f"http://{self._cfg.host}:{self._cfg.port}/"
         self.requests = self.refused = self.ws_connections = self.ws_refused = 0
+        self.dropped_gone = 0  # dropped for clients that have gone
 
     # -- the server ------------------------------------------------------------------------
     async def open(self) -> None:
@@ -168,7 +184,7 @@ class HmiKind(Endpoint):
         runner = web.AppRunner(app, access_log=None, shutdown_timeout=1.0)
         await runner.setup()
         host, port = self._cfg.host, self._cfg.port
-        site = web.TCPSite(runner, host, port, shutdown_timeout=1.0, reuse_port=False)
+        site = web.TCPSite(runner, host, port, reuse_port=False)
         try:
             await site.start()
         except OSError as err:
@@ -246,6 +262,12 @@ class HmiKind(Endpoint):
         if origin is not None and urlsplit(origin).netloc != request.host:
             self.ws_refused += 1  # another site's page: no stream (cross-site WebSocket)
             raise web.HTTPForbidden(text="cross-origin WebSocket refused")
+        asked = request.query.get("topics")
+        topics = TOPICS if asked is None else frozenset(asked.split(",")) - {""}
+        if not topics <= TOPICS:
+            self.ws_refused += 1
+            known = ", ".join(sorted(TOPICS))
+            raise web.HTTPBadRequest(text=f"unknown topics {sorted(topics - TOPICS)}; {known}")
         if len(self.clients) >= self._cfg.max_clients:
             self.ws_refused += 1
             raise web.HTTPServiceUnavailable(text="too many HMI clients")
@@ -254,11 +276,11 @@ class HmiKind(Endpoint):
         _small_buffers(request)
         await ws.prepare(request)
         self.ws_connections += 1
-        client = Client(ws, request, self._cfg.queue_messages)
+        client = Client(ws, request, self._cfg.queue_messages, topics)
         self.clients[id(client)] = client
-        if self._last_status is not None:
+        if self._last_status is not None and "status" in topics:
             client.put(self._last_status)
-        if self.shift.last is not None:
+        if self.shift.last is not None and "shift" in topics:
             client.put(hmi_stream.dumps({"type": "shift", "shift": self.shift.last}))
         sender = asyncio.create_task(client.run(), name="hmi-client")
         try:
@@ -267,6 +289,7 @@ class HmiKind(Endpoint):
                     break
         finally:
             self.clients.pop(id(client), None)
+            self.dropped_gone += client.dropped
             await cancel(sender)
         return ws
 
@@ -275,7 +298,7 @@ class HmiKind(Endpoint):
         before: tuple[float, dict[str, float]] | None = None
         while True:
             await asyncio.sleep(STATUS_PERIOD_S)
-            if not self.clients:
+            if not self._wants("status"):
                 before = None
                 continue
             status = await self._status()
@@ -286,11 +309,15 @@ class HmiKind(Endpoint):
             self._last_status = hmi_stream.dumps({
                 "type": "status", "status": status, "rates": rates, "hmi": self.status(),
             })  # fmt: skip
-            self._broadcast(self._last_status)
+            self._broadcast("status", self._last_status)
 
-    def _broadcast(self, msg: str) -> None:
+    def _wants(self, topic: str) -> bool:
+        return any(topic in c.topics for c in self.clients.values())
+
+    def _broadcast(self, topic: str, msg: str) -> None:
         for c in self.clients.values():
-            c.put(msg)
+            if topic in c.topics:
+                c.put(msg)
 
     # -- the cycle's side ------------------------------------------------------------------
     def drain(self, station: Station) -> None:
@@ -307,16 +334,16 @@ class HmiKind(Endpoint):
         shift = self.shift.update(out, gear)
         if not self.clients:
             return
-        if shift is not None:
-            self._broadcast(hmi_stream.dumps({"type": "shift", "shift": shift}))
+        if shift is not None and self._wants("shift"):
+            self._broadcast("shift", hmi_stream.dumps({"type": "shift", "shift": shift}))
         rec = self._ctx.timing()
-        if rec is not None:
+        if rec is not None and self._wants("timing"):
             self._timing.add(rec)
             if len(self._timing) >= self._timing_every:
-                self._broadcast(hmi_stream.dumps(self._timing.take()))
-        if k % self._decimation == 0:
+                self._broadcast("timing", hmi_stream.dumps(self._timing.take()))
+        if k % self._decimation == 0 and self._wants("sample"):
             sample = hmi_stream.sample_message(out, k, station.paused, gear)
-            self._broadcast(hmi_stream.dumps(sample))
+            self._broadcast("sample", hmi_stream.dumps(sample))
 
     def status(self) -> dict[str, Any]:
         """Clients and their counters, control requests taken and refused."""
@@ -324,7 +351,7 @@ class HmiKind(Endpoint):
             "clients": len(self.clients), "connections": self.ws_connections,
             "ws_refused": self.ws_refused, "control_requests": self.requests,
             "control_refused": self.refused, "shifts": self.shift.shifts,
-            "dropped": sum(c.dropped for c in self.clients.values()),
+            "dropped": self.dropped_gone + sum(c.dropped for c in self.clients.values()),
             "per_client": [c.counters() for c in self.clients.values()],
         }  # fmt: skip
 

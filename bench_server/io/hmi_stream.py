@@ -112,11 +112,19 @@ class ShiftCapture:
 
     :param elements: the shift elements' names, in the plant's order.
     :param cycle_s: the cycle (one row per cycle).
+    :param gears: the gear of each set of engaged elements (the shift matrix); a set that is
+        none (a shift under way at the start) is named by the TCU's gear instead.
     """
 
-    def __init__(self, elements: tuple[str, ...], cycle_s: float) -> None:
+    def __init__(
+        self,
+        elements: tuple[str, ...],
+        cycle_s: float,
+        gears: dict[frozenset[str], str] | None = None,
+    ) -> None:
         """Nothing captured; the next cycle's engaged set is the reference."""
         self.elements = elements
+        self.gears = gears or {}
         self.cycle_s = cycle_s
         self._pre: deque[tuple[Any, ...]] = deque(maxlen=max(1, round(PRE_S / cycle_s)))
         self._rows: list[tuple[Any, ...]] | None = None  # capturing: the rows so far
@@ -161,6 +169,8 @@ class ShiftCapture:
         before, from_gear, t0 = self._from
         after = self._engaged or frozenset()
         names = self.elements
+        from_gear = self._gear_of(before, from_gear)
+        gear = self._gear_of(after, gear)
         off = next((names[i] for i in sorted(before - after)), None)
         on = next((names[i] for i in sorted(after - before)), None)
         t_ms = [round((r[0] - t0) * 1e3, 3) for r in rows]
@@ -180,6 +190,9 @@ class ShiftCapture:
             "t_out": [round(r[3], 2) for r in rows],
         }  # fmt: skip
         return self.last
+
+    def _gear_of(self, engaged: frozenset[int], tcu_gear: str | None) -> str | None:
+        return self.gears.get(frozenset(self.elements[i] for i in engaged), tcu_gear)
 
 
 #: request counters of the ``status`` reply: rate name -> paths of counters added up

@@ -245,18 +245,16 @@ def test_a_defect_injected_from_the_control_page_reaches_status_and_verdict(
     tab.close()
 
 
-def _rss_kb(pid: int) -> int:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    raise AssertionError("no VmRSS")
-
-
-def test_a_stalled_websocket_client_costs_no_memory_and_the_browser_stays_live(
+def test_a_stalled_websocket_client_holds_no_more_memory_and_the_browser_stays_live(
     bench: HmiBench, browser: Browser
 ) -> None:
+    """What the server holds for a client that stopped reading (its queue and its socket's
+    write buffer) stays as it was while it drops what it cannot send; the browser goes on.
+
+    (The endpoint process' RSS, and the cycle's overruns, with such a client are figures of
+    ``bench hmi``: a test on this machine cannot tell a few hundred kilobytes from noise.)
+    """
     tab = Tab(browser, bench.url + "overview")
-    ep = bench.status()["processes"]["endpoint_pid"]
     host, port = bench.url.split("/")[2].split(":")
     stalled = stalled_client(host, int(port))
     try:
@@ -266,32 +264,36 @@ def test_a_stalled_websocket_client_costs_no_memory_and_the_browser_stays_live(
             return next((c for c in per if c["dropped"] > 0), None)
 
         assert wait_for(lambda: jammed() is not None, 10.0)
-        first, rss0 = jammed(), _rss_kb(ep)
-        time.sleep(8.0)
-        last, rss1 = jammed(), _rss_kb(ep)
+        time.sleep(0.5)
+        first = jammed()
+        time.sleep(5.0)
+        last = jammed()
         assert first is not None
         assert last is not None
-        assert last["sent"] == first["sent"]
-        assert last["queued"] <= 100
+        assert last["sent"] == first["sent"]  # it took nothing more
+        dropped = last["dropped"] - first["dropped"]
+        assert dropped > 200  # ~56 messages a second
+        biggest = 16 * 1024  # a status message is ~5 KiB, a timing batch ~2.5 KiB
+        assert last["held_bytes"] <= first["held_bytes"] + biggest
+        assert last["queued"] == first["queued"] == 100  # queue_messages, full
         k = tab.text("#v-k")  # the browser still gets every sample
         tab.page.wait_for_function(
             "v => document.querySelector('#v-k').textContent.trim() !== v", arg=k, timeout=1000
         )
     finally:
         stalled.close()
-    dropped_bytes = (last["dropped"] - first["dropped"]) * first["bytes"] / max(first["sent"], 1)
-    # had the server kept what it dropped, its memory would have grown by at least that
-    assert rss1 - rss0 < dropped_bytes / 1024 / 2, (rss0, rss1, dropped_bytes)
     tab.close()
 
 
 def test_screenshots_of_every_page(bench: HmiBench, browser: Browser, shots: Path) -> None:
     """The four pages as a test engineer sees them during and after a 3->4 shift."""
+    bench.request({"cmd": "reset", "gear": "3", "output_speed_rad_s": 100.0})
     tab = Tab(browser, bench.url + "overview")
     tab.page.select_option("#window", "10")
     time.sleep(3.0)
+    shifts = bench.status()["hmi"]["shifts"]
     bench.request({"cmd": "set_param", "name": "gear", "value": "4"})
-    assert wait_for(lambda: bench.status()["hmi"]["shifts"] >= 1, 10.0)
+    assert wait_for(lambda: bench.status()["hmi"]["shifts"] > shifts, 10.0)
     time.sleep(2.0)
     tab.page.screenshot(path=str(shots / "hmi-overview.png"))
     tab.close()
@@ -300,7 +302,7 @@ def test_screenshots_of_every_page(bench: HmiBench, browser: Browser, shots: Pat
         time.sleep(3.0 if page == "timing" else 1.0)
         if page == "shift":
             assert tab.page.locator("#shift-none").is_hidden()
-            assert "4" in tab.text("#shift-title")
+            assert tab.text("#shift-title").startswith("Shift 3→4 at t = ")
         tab.page.screenshot(path=str(shots / f"hmi-{page}.png"))
         tab.close()
     bench.request({"cmd": "set_param", "name": "gear", "value": "3"})

@@ -55,7 +55,7 @@ def test_timing_batch() -> None:
 
 
 def run(cap: ShiftCapture, rows: list[tuple[float, tuple[str, ...], tuple[float, ...]]],
-        gear: str = "3") -> list[dict]:  # fmt: skip
+        gear: str | None = "3") -> list[dict]:  # fmt: skip
     done = []
     for t, states, slip in rows:
         shift = cap.update(out(t, states, slip=slip, p=(t, 2 * t, 3 * t)), gear)
@@ -75,13 +75,23 @@ def test_a_shift_from_its_first_change_until_quiet() -> None:
     assert cap.shifts == 1
     s = shifts[0]
     # B joined at 0.5 s, A left at 0.6 s; quiet 0.6 s after the last change
-    assert (s["from"], s["to"], s["off"], s["on"]) == ("3", "3", "A", "B")
+    assert (s["from"], s["to"], s["off"], s["on"]) == ("3", "3", "A", "B")  # the TCU's
+
     assert s["t0_s"] == 0.5
     assert s["t_ms"][0] == -PRE_S * 1e3
     assert s["t_ms"][-1] == round((0.6 + QUIET_S - 0.5) * 1e3, 3)
     assert s["sync_ms"] == 100.0  # B's slip below 1 rad/s from 0.6 s on
     assert s["p"]["B"][0] == round(2 * (0.5 - PRE_S), 4)
     assert cap.last is s
+
+
+def test_the_gears_of_a_shift_are_the_engaged_sets() -> None:
+    gears = {frozenset({"A", "C"}): "1", frozenset({"B", "C"}): "2"}
+    cap = ShiftCapture(NAMES, 0.001, gears)
+    rows = [(k * 1e-3, ("S3", "S1", "S3"), (0.0,) * 3) for k in range(300)]
+    rows += [(k * 1e-3, ("S1", "S3", "S3"), (0.0,) * 3) for k in range(300, 1000)]
+    (s,) = run(cap, rows, gear=None)
+    assert (s["from"], s["to"], s["off"], s["on"]) == ("1", "2", "A", "B")
 
 
 def test_a_reset_is_no_shift() -> None:

@@ -121,8 +121,8 @@ def test_an_endpoint_that_does_not_close_is_given_up_after_the_grace_time(
 
 def test_every_registered_kind_is_one_module_with_a_make_factory() -> None:
     assert list(endpoint.KINDS) == [
-        "faults", "can", "socketcand", "doip", "control", "modbus", "opcua", "s7", "telemetry",
-        "record", "events",
+        "faults", "can", "socketcand", "doip", "control", "modbus", "opcua", "s7", "hmi",
+        "telemetry", "record", "events",
     ]  # fmt: skip
     for kind, module in endpoint.KINDS.items():
         mod = importlib.import_module(module)

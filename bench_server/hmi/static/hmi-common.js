@@ -118,14 +118,21 @@ const HMI = (() => {
     }
   }
   function connect() {
-    const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws";
+    // only what this page listens to (and the status of the nav bar): less for both ends
+    const topics = [...new Set(["status", ...Object.keys(handlers)])]
+      .filter((t) => ["sample", "timing", "status", "shift"].includes(t));
+    const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host +
+      "/ws?topics=" + topics.join(",");
     ws = new WebSocket(url);
     ws.onopen = () => { backoff = 500; showConn(true); dispatch({ type: "open" }); };
     ws.onmessage = (ev) => {
       let msg;
       try { msg = JSON.parse(ev.data); } catch { return; }
       if (!msg || typeof msg.type !== "string") return;
-      if (msg.type === "sample") { lastSampleAt = performance.now(); showSimTime(msg.t); }
+      if (msg.type === "sample") {
+        const now = performance.now();
+        if (now - lastSampleAt > 200) { lastSampleAt = now; showSimTime(msg.t); } // <= 5 Hz
+      }
       if (msg.type === "status") showStatus(msg.status);
       dispatch(msg);
     };

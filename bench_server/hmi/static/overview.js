@@ -116,7 +116,7 @@
     }
   }
 
-  // ---- sample in: into the ring; readouts and charts follow at the next frame (<= 20 Hz) ----
+  // ---- sample in: into the ring; readouts and charts follow at the next frame (<= 10 Hz) ----
   function onSample(m) {
     if (ring.n && m.t < ring.last(0) - 1e-9) ring.clear(); // reset: sim time went back
     latest = m;
@@ -153,7 +153,7 @@
     charts.pressures.setData([d[0], ...d.slice(5, 5 + ne)]);
     charts.states.setData([d[0], ...d.slice(5 + ne, 5 + 2 * ne)]);
   }
-  const redraw = HMI.throttledFrame(draw, 50);
+  const redraw = HMI.throttledFrame(draw, 100);
 
   // ---- status in: the state panel ----
   function onStatus(m) {
