@@ -9,6 +9,7 @@ stops reading: its queue stays bounded and drops, the others go on.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import json
 import socket
@@ -115,6 +116,26 @@ def test_the_stream_samples_every_20th_cycle_and_times_every_cycle(bench: HmiBen
     assert len(s["p"]) == len(s["a"]) == 6
     assert s["gear"] == "3"
     assert set(s["a"]) <= {"S1", "S2", "S3", "S4"}
+
+
+def test_a_client_gets_only_the_topics_it_asks_for(bench: HmiBench) -> None:
+    async def only(query: str, seconds: float) -> list[Any]:
+        async with aiohttp.ClientSession() as s, s.ws_connect(bench.url + "ws" + query) as ws:
+            out: list[Any] = []
+            end = time.monotonic() + seconds
+            while (left := end - time.monotonic()) > 0:
+                with contextlib.suppress(TimeoutError):
+                    out.append(json.loads((await ws.receive(timeout=left)).data))
+            return out
+
+    assert {m["type"] for m in asyncio.run(only("?topics=sample", 1.5))} == {"sample"}
+    assert {m["type"] for m in asyncio.run(only("?topics=timing,status", 1.5))} == {
+        "timing",
+        "status",
+    }
+    with pytest.raises(aiohttp.WSServerHandshakeError) as err:
+        asyncio.run(only("?topics=sample,video", 0.1))
+    assert err.value.status == 400
 
 
 def test_paused_samples_equal_status_and_telemetry(bench: HmiBench) -> None:
