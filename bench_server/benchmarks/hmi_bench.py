@@ -1,9 +1,9 @@
 """``bench-server bench hmi``: what browsers on the web HMI cost the cycle.
 
 One ``bench-server run`` (split mode, every endpoint on, on free ports) is measured in four
-phases of ``seconds`` each: no browser; ``browsers`` headless Debian chromium processes on the
-overview page (each its own profile, the page's charts running); the same and a WebSocket
-client that has stopped reading (``with_stalled``); no browser again. Per
+phases of ``seconds`` each: no browser; ``browsers`` headless Debian chromium processes on a
+page (the overview by default; each its own profile, the page's charts running); the same and
+a WebSocket client that has stopped reading (``with_stalled``); no browser again. Per
 phase: the cycle's wake latency p99 and overruns from the timing log, the server's CPU (the
 cycle's process and the endpoints' process, from /proc), the endpoint process' RSS; with the
 browsers, the WebSocket messages and bytes each was sent (the HMI's own counters).
@@ -97,13 +97,16 @@ def _tree_cpu_s(pid: int) -> float:
     return total + sum(_tree_cpu_s(int(k)) for k in kids)
 
 
-def run(seconds: float, browsers: int, fifo: int | None = None) -> dict[str, Any]:
+def run(
+    seconds: float, browsers: int, fifo: int | None = None, page: str = "overview"
+) -> dict[str, Any]:
     """Measure the four phases; return the JSON document (``error`` if it could not).
 
     :param fifo: the cycle's SCHED_FIFO priority (None: SCHED_OTHER, the default server).
+    :param page: the HMI page the browsers show.
     """
     res: dict[str, Any] = {
-        "seconds_per_phase": seconds, "browsers": browsers,
+        "seconds_per_phase": seconds, "browsers": browsers, "page": page,
         "sched": "other" if fifo is None else f"fifo {fifo}",
     }  # fmt: skip
     exe = chromium()
@@ -125,7 +128,8 @@ def run(seconds: float, browsers: int, fifo: int | None = None) -> dict[str, Any
         )  # fmt: skip
         tabs: list[subprocess.Popen[bytes]] = []
         try:
-            marks = _phases(res, proc, ctl, port, exe, d, seconds, browsers, tabs)
+            url = f"http://127.0.0.1:{port}/{page}"
+            marks = _phases(res, proc, ctl, (port, url), exe, d, seconds, browsers, tabs)
         finally:
             procs: list[subprocess.Popen[Any]] = [*tabs, proc]
             for p in procs:
@@ -143,8 +147,8 @@ Mark = tuple[int, float, dict[str, Any]]
 
 
 def _phases(
-    res: dict[str, Any], proc: subprocess.Popen[str], ctl: str, port: int, exe: str, d: Path,
-    seconds: float, browsers: int, tabs: list[subprocess.Popen[bytes]],
+    res: dict[str, Any], proc: subprocess.Popen[str], ctl: str, where: tuple[int, str], exe: str,
+    d: Path, seconds: float, browsers: int, tabs: list[subprocess.Popen[bytes]],
 ) -> dict[str, Mark] | None:  # fmt: skip
     """Run the phases on the started server; the marks at each phase's start and end."""
     assert proc.stderr is not None
@@ -174,7 +178,7 @@ def _phases(
 
     time.sleep(5.0)  # past the start-up
     phase("without")
-    url = f"http://127.0.0.1:{port}/overview"
+    port, url = where
     tabs.extend(_browser(exe, url, d / f"profile{i}") for i in range(browsers))
     deadline = time.monotonic() + 60.0
     while status()["hmi"]["clients"] < browsers:
@@ -182,7 +186,7 @@ def _phases(
             res["error"] = f"{browsers} browsers did not connect within 60 s"
             return None
         time.sleep(0.2)
-    time.sleep(3.0)  # chromium's start (a second of both cores) is over, the pages drawn
+    time.sleep(5.0)  # chromium's start (seconds of both cores) is over, the pages drawn
     b_cpu = sum(_tree_cpu_s(t.pid) for t in tabs)
     phase("with_browsers")
     res["browser_cpu_percent_each"] = (

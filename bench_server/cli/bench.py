@@ -140,7 +140,7 @@ def _cmd_bench_hmi(args: argparse.Namespace) -> int:
     if not 1 <= args.fifo <= 99:
         raise ConfigError("command line", "--fifo", "must be in 1..99")
     fifo = {"other": (None,), "fifo": (args.fifo,), "both": (None, args.fifo)}[args.sched]
-    runs = [hmi_bench.run(args.seconds, args.browsers, f) for f in fifo]
+    runs = [hmi_bench.run(args.seconds, args.browsers, f, args.page) for f in fifo]
     _emit(runs[0] if len(runs) == 1 else {"runs": runs}, args.json)
     ok = all("error" not in r and r.get("server_exit_code") == 0 for r in runs)
     return 0 if ok else 1
@@ -270,6 +270,10 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="the cycle's scheduling class (fifo: run --fifo PRIO; both: one run each)",
     )  # fmt: skip
     hb.add_argument("--fifo", type=int, default=80, help="the SCHED_FIFO priority (1-99)")
+    hb.add_argument(
+        "--page", choices=["overview", "timing", "control", "shift"], default="overview",
+        help="the page the browsers show",
+    )  # fmt: skip
     hb.set_defaults(func=_cmd_bench_hmi)
     fb = bench_sub.add_parser(
         "faults", help="each communication impairment set on a live server, measured by clients"
