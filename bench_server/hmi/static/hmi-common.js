@@ -102,8 +102,26 @@ const HMI = (() => {
       setText(m, String(plc.mode));
       m.className = "badge " + (/FAULT|ESTOP/i.test(String(plc.mode)) ? "fault" : "");
     }
-    if (performance.now() - lastSampleAt > 2000) showSimTime(st.sim_time_s);
+    if (!lastSampleAt || performance.now() - lastSampleAt > 2000) showSimTime(st.sim_time_s);
   }
+  // The nav bar, the same on every page: its links and the bench's state (#state, #mode,
+  // #simtime, #conn); built as soon as this script runs, before the page's own script.
+  const PAGES = [["/overview", "Overview"], ["/timing", "Timing"], ["/control", "Control"],
+    ["/shift", "Shift"]];
+  function buildNav() {
+    const nav = $("nav");
+    if (!nav) return;
+    const item = (key, id, cls, unit) => el("span", {}, el("span", { class: "k", text: key }),
+      el("span", { id, class: cls, text: "—" }), ...(unit ? [el("span", { class: "unit", text: unit })] : []));
+    nav.replaceChildren(
+      el("span", { class: "brand", text: "bench-server" }),
+      el("span", { class: "links" }, ...PAGES.map(([href, text]) => el("a", { href, text }))),
+      el("span", { class: "bench" }, item("bench", "state", "badge"), item("PLC", "mode", "badge"),
+        item("sim time", "simtime", "v", "s"),
+        el("span", { id: "conn", class: "badge disconnected", text: "disconnected" })));
+  }
+  buildNav();
+
   function markActiveLink() {
     for (const a of document.querySelectorAll("nav .links a")) {
       if (a.getAttribute("href") === location.pathname) a.classList.add("active");
