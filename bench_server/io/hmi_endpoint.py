@@ -110,13 +110,16 @@ class Client:
         self.wake.set()
 
     async def run(self) -> None:
-        """Send what is queued, as fast as the browser takes it, until cancelled."""
+        """Send what is queued, as fast as the browser takes it, until cancelled or gone."""
         while True:
             await self.wake.wait()
             self.wake.clear()
             while self.queue:
                 msg = self.queue.popleft()
-                await self.ws.send_str(msg)
+                try:
+                    await self.ws.send_str(msg)
+                except (ConnectionError, RuntimeError):  # the browser went away mid-send
+                    return
                 self.sent += 1
                 self.bytes += len(msg)
 
