@@ -71,6 +71,43 @@ def _entry(run: Any, coeffs: Coeffs, state: State) -> Any:
     return entry(run, coeffs, state, sched, 1, 1.0, np.zeros((1, 1, 1)))
 
 
+def reset_rows(
+    p: BenchParams,
+    g: NDArray[F64],
+    st: State,
+    r: slice,
+    gear: str | None,
+    w_out_rad_s: float,
+    pressure_bar: float,
+    slips_fn: Any = slips,
+) -> None:
+    """Put the benches ``r`` of ``st`` at rest, or rolling in ``gear`` (see ``BatchBench.reset``).
+
+    :param g: the slip map of ``p`` (``Matrices.g``); :param slips_fn: the compiled
+        :func:`~bench_server.plant.models.gear_train.slips` or the reference's.
+    """
+    st.q[r] = initial_speeds(p, gear, w_out_rad_s)
+    engaged = p.train.gears[gear].elements if gear is not None else ()
+    for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter, st.env, st.park):
+        arr[r] = 0.0
+    ef = p.effects
+    st.env[r, N_TOIL] = ef.oil.initial_c
+    st.env[r, N_PLINE] = ef.supply.line_pressure_bar  # a bench that has been running
+    st.env[r, N_WDIN] = st.q[r, 0]
+    st.env[r, N_WDOUT] = st.q[r, 1]
+    av, fv = st.actuator, st.friction
+    for k, e in enumerate(p.elements):
+        on = e.name in engaged
+        av[r, k, AV_STATE] = S3 if on else S1
+        av[r, k, AV_S] = 1.0 if on else 0.0
+        p0 = pressure_bar if on else e.actuator.p_base_bar
+        av[r, k, AV_PRE] = av[r, k, AV_POST] = av[r, k, AV_P] = p0
+        fv[r, k, FV_FN] = e.f_drag_n  # an open element's; recomputed before every use
+    y = np.zeros((st.q.shape[0], len(p.elements)))
+    slips_fn(st.q, g, y)
+    fv[r, :, FV_Y] = y[r]
+
+
 class BatchBench:
     """``n`` independent benches with the same parameters, stepped by the compiled kernel.
 
@@ -119,29 +156,9 @@ class BatchBench:
         :param pressure_bar: pressure of the applied elements.
         :param bench: the one bench to reset (default: all).
         """
-        p = self.params
         r = slice(None) if bench is None else slice(bench, bench + 1)
-        st = self.state
-        st.q[r] = initial_speeds(p, gear, w_out_rad_s)
-        engaged = p.train.gears[gear].elements if gear is not None else ()
-        for arr in (st.actuator, st.friction, st.dyno, st.qdot, st.meter, st.env, st.park):
-            arr[r] = 0.0
-        ef = p.effects
-        st.env[r, N_TOIL] = ef.oil.initial_c
-        st.env[r, N_PLINE] = ef.supply.line_pressure_bar  # a bench that has been running
-        st.env[r, N_WDIN] = st.q[r, 0]
-        st.env[r, N_WDOUT] = st.q[r, 1]
-        av, fv = st.actuator, st.friction
-        for k, e in enumerate(p.elements):
-            on = e.name in engaged
-            av[r, k, AV_STATE] = S3 if on else S1
-            av[r, k, AV_S] = 1.0 if on else 0.0
-            p0 = pressure_bar if on else e.actuator.p_base_bar
-            av[r, k, AV_PRE] = av[r, k, AV_POST] = av[r, k, AV_P] = p0
-            fv[r, k, FV_FN] = e.f_drag_n  # an open element's; recomputed before every use
-        y = np.zeros((st.q.shape[0], self.ne))
-        self._slips(st.q, self.mx.g, y)
-        fv[r, :, FV_Y] = y[r]
+        reset_rows(self.params, self.mx.g, self.state, r, gear, w_out_rad_s, pressure_bar,
+                   self._slips)  # fmt: skip
 
     def run(
         self,

@@ -246,15 +246,42 @@ def run_cycles(c: Coeffs, s: State, u: Schedule, nsub: int, h: float, rec: NDArr
     (:func:`record`).  The bench loop is outermost: a bench's figures do not depend on how
     many benches run with it.
     """
+    for b in range(s.q.shape[0]):
+        bench_cycles(c, s, b, u, nsub, h, rec)
+
+
+@njit(cache=True)
+def run_cycles_each(
+    cs: Coeffs, s: State, u: Schedule, nsub: int, h: float, rec: NDArray[F64]
+) -> None:
+    """:func:`run_cycles` with each bench's own parameters: bench ``b`` takes row ``b``.
+
+    Every field of ``cs`` has a leading bench axis (the :class:`Coeffs` of ``n``
+    configurations of one structure, stacked); a calibration evaluates its candidate
+    parameter sets as the rows of one call.
+    """
+    for b in range(s.q.shape[0]):
+        c = Coeffs(
+            cs.actuator[b], cs.valve[b], cs.element[b], cs.mu[b], cs.loop[b], cs.k_table[b],
+            cs.dyno[b], cs.g[b], cs.accel[b], cs.fx[b], cs.dr[b], cs.eta[b], cs.mu_t[b],
+            cs.park[b],
+        )  # fmt: skip
+        bench_cycles(c, s, b, u, nsub, h, rec)
+
+
+@njit(cache=True)
+def bench_cycles(
+    c: Coeffs, s: State, b: int, u: Schedule, nsub: int, h: float, rec: NDArray[F64]
+) -> None:
+    """Advance bench ``b`` through its schedule; record each cycle's end if ``rec`` has cycles."""
     nc = u.cmd.shape[1]
     recording = rec.shape[1] == nc and nc > 0
-    for b in range(s.q.shape[0]):
-        for cy in range(nc):
-            cmd, pump, en = u.cmd[b, cy], u.pump[b, cy], u.enabled[b, cy]
-            t_set, w_set, park = u.torque_set[b, cy], u.speed_set[b, cy], u.park[b, cy]
-            cycle(c, s, b, cmd, pump, en, t_set, w_set, nsub, h, park)
-            if recording:
-                record(s, b, rec[b, cy])
+    for cy in range(nc):
+        cmd, pump, en = u.cmd[b, cy], u.pump[b, cy], u.enabled[b, cy]
+        t_set, w_set, park = u.torque_set[b, cy], u.speed_set[b, cy], u.park[b, cy]
+        cycle(c, s, b, cmd, pump, en, t_set, w_set, nsub, h, park)
+        if recording:
+            record(s, b, rec[b, cy])
 
 
 def pack(p: BenchParams, mx: Matrices) -> Coeffs:
