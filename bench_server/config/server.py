@@ -384,4 +384,7 @@ class RecordConfig(_Model):
          "slip_rad_s", "loss_power_w"),
         description="plant signals; per-element ones become one channel per element",
     )  # fmt: skip
+    inputs: bool = Field(
+        True, description="also record the plant's inputs (valve commands, set points, flags)"
+    )
     can: bool = Field(True, description="also record the CAN traffic (BLF and ASC)")

@@ -177,6 +177,27 @@ def record_values(signals: tuple[str, ...], out: Any) -> list[float]:
     return row
 
 
+#: the plant's inputs of a cycle, recorded beside its outputs (``[record] inputs``): what a
+#: calibration replays (``bench-server fit``)
+INPUT_SIGNALS = ("valve_command_ma", "input_torque_set_nm", "output_speed_set_rad_s",
+                 "pump_on", "drives_enabled", "park_request")  # fmt: skip
+_INPUT_UNITS = {"valve_command_ma": "mA", "input_torque_set_nm": "N*m",
+                "output_speed_set_rad_s": "rad/s"}  # fmt: skip
+
+
+def input_channels(elements: Sequence[str]) -> list[tuple[str, str]]:
+    """MF4 channel names and units of the plant's inputs (one valve command per element)."""
+    out = [(f"valve_command_ma.{n}", "mA") for n in elements]
+    return out + [(s, _INPUT_UNITS.get(s, "")) for s in INPUT_SIGNALS[1:]]
+
+
+def input_values(inputs: Any) -> list[float]:
+    """One row of :func:`input_channels` values from a ``PlantInputs`` (flags as 0/1)."""
+    return [*inputs.valve_command_ma, inputs.input_torque_set_nm,
+            inputs.output_speed_set_rad_s, float(inputs.pump_on), float(inputs.drives_enabled),
+            float(inputs.park_request)]  # fmt: skip
+
+
 class RecordKind(Endpoint):
     """The ``record`` endpoint kind: plant signals every n-th cycle, the CAN traffic."""
 
@@ -198,6 +219,8 @@ class RecordKind(Endpoint):
         try:
             tr = self._train
             channels = record_channels(rc.signals, tr.element_names, tr.shaft_names)
+            if rc.inputs:
+                channels += input_channels(tr.element_names)
             self.recorder = Recorder(rc.dir, channels, rc.can)
         except OSError as err:
             raise ConfigError("configuration", "record.dir", str(err)) from err
@@ -210,7 +233,10 @@ class RecordKind(Endpoint):
         rec, out = self.recorder, station.last
         if rec is not None and out is not None:
             if self._cycles % self._cfg.decimation == 0:
-                rec.sample(out.t_s, record_values(self._cfg.signals, out))
+                row = record_values(self._cfg.signals, out)
+                if self._cfg.inputs:  # the inputs that produced these outputs
+                    row += input_values(station.inputs)
+                rec.sample(out.t_s, row)
             self._cycles += 1
 
     def status(self) -> dict[str, Any] | None:

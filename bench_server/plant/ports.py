@@ -77,6 +77,12 @@ def output_values(out: PlantOutputs) -> tuple[Any, ...]:
     return _values(out)
 
 
+def input_values(u: PlantInputs) -> tuple[Any, ...]:
+    """Return the fields of ``u`` in order (``PlantInputs(*values)`` is ``u`` again)."""
+    return (u.valve_command_ma, u.pump_on, u.drives_enabled, u.input_torque_set_nm,
+            u.output_speed_set_rad_s, u.park_request)  # fmt: skip
+
+
 def replaced(out: PlantOutputs, **changes: Any) -> PlantOutputs:
     """Return ``out`` with ``changes`` (what ``dataclasses.replace`` does, in half the time)."""
     v = list(_values(out))

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from bench_server.core.errors import ConfigError
+from bench_server.plant.ports import input_values as astuple_inputs
 from bench_server.plant.ports import output_values
 from bench_server.processes.mirror import signals_of
 from bench_server.runtime.seqlock import Seqlock
@@ -286,7 +287,7 @@ class CycleBridge:
         self._send(
             ("out", k, st.t_s, st.paused, None if st.last is None else output_values(st.last),
              audit, uds, signals_of(st), timing,
-             st.unknown_frames, replies, routed)
+             st.unknown_frames, replies, routed, astuple_inputs(st.inputs))
         )  # fmt: skip
         if k % 100 == 0:
             self.watch()

@@ -17,7 +17,7 @@ from collections import deque
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
-from bench_server.plant.ports import PlantOutputs
+from bench_server.plant.ports import PlantInputs, PlantOutputs
 from bench_server.plc.program import Fault, Mode
 from bench_server.station.uds_routes import CAN
 
@@ -63,6 +63,7 @@ class StationMirror:
         self.image = image
         self.matrix = matrix
         self.last: PlantOutputs | None = None
+        self.inputs: PlantInputs | None = None  # those that produced last
         self.t_s = 0.0
         self.k = -1
         self.paused = False
@@ -98,6 +99,8 @@ class StationMirror:
         self.uds_out.extend(uds)
         if len(msg) > 11:
             self.uds_routed.extend(msg[11])
+        if len(msg) > 12:
+            self.inputs = PlantInputs(*msg[12])
         self.unknown_frames = unknown
         gear, mode, fault, session, oil, timed_out = sig
         self.tcu.gear, self.tcu.timed_out = gear, timed_out
