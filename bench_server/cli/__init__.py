@@ -32,7 +32,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from bench_server import __version__
-from bench_server.cli import audit, bench, config, experiment, run, sweep
+from bench_server.cli import audit, bench, config, experiment, fit, run, sweep
 from bench_server.core.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"bench-server {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    for group in (config, run, audit, experiment, sweep, bench):  # the order of --help
+    for group in (config, run, audit, experiment, sweep, fit, bench):  # the order of --help
         group.add_parsers(sub)
     return parser
 

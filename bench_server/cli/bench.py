@@ -181,6 +181,15 @@ def _cmd_bench_soak(args: argparse.Namespace) -> int:
     return 0 if "error" not in res and res.get("server_exit_code") == 0 else 1
 
 
+def _cmd_bench_fit(args: argparse.Namespace) -> int:
+    from bench_server.benchmarks import fit_bench
+    from bench_server.fit import SEED
+
+    seed = SEED if args.seed is None else args.seed
+    _emit(fit_bench.run(seed, args.workers, args.out), args.json)
+    return 0
+
+
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``bench`` and its sub-commands."""
     bench = sub.add_parser("bench", help="micro-benchmarks (JSON)")
@@ -275,6 +284,14 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="the page the browsers show",
     )  # fmt: skip
     hb.set_defaults(func=_cmd_bench_hmi)
+    fb = bench_sub.add_parser(
+        "fit", help="calibration on synthetic recordings: recovered parameters, wall time"
+    )
+    common(fb, config=False, out=False)
+    fb.add_argument("--seed", type=int, default=None, help="the recordings' seed (20261225)")
+    fb.add_argument("--workers", type=int, default=2, help="local worker processes")
+    fb.add_argument("--out", metavar="DIR", help="keep the recordings and the result in DIR")
+    fb.set_defaults(func=_cmd_bench_fit)
     fb = bench_sub.add_parser(
         "faults", help="each communication impairment set on a live server, measured by clients"
     )

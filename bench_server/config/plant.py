@@ -8,8 +8,9 @@ the gear train (refusing ill-posed gears with the gear and its elements named) a
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -63,14 +64,22 @@ def _train_spec(tc: TransmissionConfig) -> GearTrainSpec:
     )
 
 
-def load_transmission(path: str | Path, h_s: float) -> tuple[TransmissionConfig, GearTrain]:
-    """Read and check a transmission file; build its gear train.
+@functools.lru_cache(maxsize=16)
+def _gear_train(spec: GearTrainSpec) -> GearTrain:
+    """Build the gear train of ``spec`` once (its exact kinematics take ~0.1 s)."""
+    return GearTrain(spec)
+
+
+def load_transmission(
+    path: str | Path, h_s: float, data: dict[str, Any] | None = None
+) -> tuple[TransmissionConfig, GearTrain]:
+    """Read and check a transmission file (or its ``data``, already read); build its gear train.
 
     :raises ConfigError: naming the file, field and reason.
     """
     source = str(path)
     try:
-        tc = TransmissionConfig.model_validate(read_toml(Path(path)))
+        tc = TransmissionConfig.model_validate(read_toml(Path(path)) if data is None else data)
     except ValidationError as err:
         field, reason = validation_error(err)
         raise ConfigError(source, field, reason) from err
@@ -99,7 +108,7 @@ def load_transmission(path: str | Path, h_s: float) -> tuple[TransmissionConfig,
     if problems:
         raise ConfigError(source, *problems[0])
     try:
-        train = GearTrain(_train_spec(tc))
+        train = _gear_train(_train_spec(tc))
     except GearTrainError as err:
         raise ConfigError(source, err.field, str(err)) from err
     return tc, train
@@ -129,14 +138,20 @@ def _element(cfg: BenchConfig, tc: TransmissionConfig, name: str) -> ShiftElemen
     )
 
 
-def load_bench_params(cfg: BenchConfig, config_path: str | Path | None = None) -> BenchParams:
+def load_bench_params(
+    cfg: BenchConfig,
+    config_path: str | Path | None = None,
+    transmission: dict[str, Any] | None = None,
+) -> BenchParams:
     """Build the bench plant's parameters from a validated bench configuration.
 
+    :param transmission: the transmission file's data, when already read (and changed: a
+        calibration's candidate); its file's name still names it in errors.
     :raises ConfigError: for a bad transmission file or an ill-posed gear.
     """
     h = cfg.solver.step_s
     path = transmission_path(cfg, config_path)
-    tc, train = load_transmission(path, h)
+    tc, train = load_transmission(path, h, transmission)
     n = cfg.plant.cycle_s / h
     if abs(n - round(n)) > 1e-9:
         raise ConfigError(
