@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -41,11 +42,13 @@ def run(seed: int = SEED, workers: int = 2, out: str | None = None) -> dict[str,
         fitted_cfg = folder / "result" / "fitted.toml"
         fitted = load_bench_params(load_config(fitted_cfg), fitted_cfg)
         shift = problem.data[[d.name for d in problem.data].index("shift")]
-        rows = [(problem.params(problem.start), shift), (fitted, shift)]
+        # w_in and w_out of each, whatever the shift's residual signals are
+        speeds = replace(shift, signals=("w_in_rad_s", "w_out_rad_s"))
+        rows = [(problem.params(problem.start), speeds), (fitted, speeds)]
         ratio = float(fitted.train.gears["4"].ratio)
         k27 = fitted.train.element_names.index(synthetic.ON_COMING)
         sync = {}
-        for name, sims in zip(("start", "fitted"), _speeds(rows, replay), strict=True):
+        for name, sims in zip(("start", "fitted"), replay(rows), strict=True):
             sync[name] = synthetic.sync_time_ms(shift.t, sims[0], sims[1], shift.cmd[:, k27], ratio)
     params = {}
     for name, v in result["parameters"].items():
@@ -85,14 +88,6 @@ def run(seed: int = SEED, workers: int = 2, out: str | None = None) -> dict[str,
         if sync["fitted"] is None or true_sync is None
         else abs(sync["fitted"] - true_sync),
     }
-
-
-def _speeds(rows: list[Any], replay: Any) -> list[Any]:
-    from dataclasses import replace
-
-    # w_in and w_out of each row, whatever its recording's residual signals are
-    rows = [(p, replace(d, signals=("w_in_rad_s", "w_out_rad_s"))) for p, d in rows]
-    return [s for s in replay(rows)]
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -80,6 +80,7 @@ class Fit:
         self._stage: Stage = self.stages[-1]
         self._cache: dict[bytes, NDArray[F64]] = {}
         self._diff_step = solver.diff_steps[-1]
+        self._stats_at: tuple[bytes, NDArray[F64]] | None = None  # (x, its _stats_jac)
         self.progress: Callable[[Fit], None] | None = None
 
     # -- evaluation -----------------------------------------------------------------------
@@ -189,14 +190,19 @@ class Fit:
     def _stats_jac(self) -> NDArray[F64]:
         """Return the Jacobian at the result in the parameters' units, with the largest step.
 
-        The finer steps measure the cost's steps at whole substeps, not its slope.
+        The finer steps measure the cost's steps at whole substeps, not its slope.  Asked
+        again at the same ``x`` (CMA-ES found nothing better), the last one is returned.
         """
+        key = self.x.tobytes()
+        if self._stats_at is not None and self._stats_at[0] == key:
+            return self._stats_at[1]
         self._stage, self._cache = self.stages[-1], {}
         self._diff_step = self.solver.diff_steps[0]
         here = self.best
-        jac = self._jac(self.x / self.scale)
+        jac = self._jac(self.x / self.scale) / self.scale[None, :]
         self.best = here
-        return jac / self.scale[None, :]
+        self._stats_at = (key, jac)
+        return jac
 
     def _cma(self, jac: NDArray[F64]) -> NDArray[F64]:
         """CMA-ES (pycma) around the result, each generation one batch of candidates.

@@ -160,7 +160,7 @@ def sync_time_ms(
     return float((t[j] - t[i0]) * 1000.0)
 
 
-def spec_document(noise: float) -> dict[str, Any]:
+def spec_document() -> dict[str, Any]:
     """Return the spec that fits the two recordings from the start values."""
     residuals = ["w_in_rad_s", "t_in_nm", "t_out_nm", "pressures_bar.K27", "pressures_bar.K81"]
     return {
@@ -186,7 +186,7 @@ def spec_document(noise: float) -> dict[str, Any]:
 def make(out: Path, seed: int = SEED, noise: float = 0.01) -> dict[str, Any]:
     """Write ``out/shift``, ``out/plateau``, ``out/spec.toml`` and ``out/truth.json``."""
     out.mkdir(parents=True, exist_ok=True)
-    doc = spec_document(noise)
+    doc = spec_document()
     spec_path = out / "spec.toml"
     spec_path.write_text(
         f"# bench-server fit --synthetic: seed {seed}, noise {noise:g} of each range\n"

@@ -161,3 +161,25 @@ def test_the_command_exits_2_without_a_traceback(tmp_path: Path) -> None:
     )
     assert q.returncode == 2
     assert q.stderr.strip() == "bench-server: command line: SPEC: give a spec file, or --synthetic"
+
+
+def test_a_channel_name_in_two_mf4_groups_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # a user's file whose speed is logged in two groups (two rasters): which one is meant?
+    from asammdf import MDF, Signal
+
+    t = 0.001 * np.arange(1, 201)
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(2200.0 + t, t, name="n_in", unit="rpm")])
+    mdf.append([Signal(2200.0 + t[::2], t[::2], name="n_in", unit="rpm")])
+    mdf.save(tmp_path / "run.mf4", overwrite=True)
+    mdf.close()
+    path = spec(tmp_path, recording={"file": "run.mf4"})
+    assert main(["fit", str(path), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith("bench-server: "), err
+    assert err.endswith(
+        "run.mf4: recordings[0].channels: channel 'n_in' is in more than one group\n"
+    )
