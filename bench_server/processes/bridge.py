@@ -52,8 +52,9 @@ MAX_IN_PER_CYCLE = 1000
 QUEUE_BYTES = 4 * 1024 * 1024
 #: the largest message (a status reply with every counter is some 10 kB)
 MAX_MESSAGE = 1024 * 1024
-#: longest wait for the endpoint process to open every endpoint
-READY_TIMEOUT_S = 60.0
+#: longest wait for the endpoint process to open every endpoint: ~1 s on a PC, but a TCG guest
+#: on a loaded 2-core host once took over 60 s (its imports alone run 20-40x slower there)
+READY_TIMEOUT_S = 180.0
 
 
 @dataclass

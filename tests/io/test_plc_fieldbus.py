@@ -26,7 +26,7 @@ from asyncua import Client, ua
 from pymodbus.client import ModbusTcpClient
 from pymodbus.pdu import ExceptionResponse
 
-from bench_server.benchmarks.common import control, free_port
+from bench_server.benchmarks.common import control, free_ports
 from bench_server.config import load_config
 from bench_server.config.plc import DEFAULT_TAG_MAP
 from tests.helpers.wait import wait_for
@@ -83,14 +83,18 @@ def bench(
     plc: str = "",
     settle: bool = True,
 ) -> Iterator[Bench]:
-    """Start the server with Modbus (and OPC UA) on free loopback ports; stop it after."""
-    modbus_port, opcua_port = free_port(), free_port()
-    control = f"tcp://127.0.0.1:{free_port()}"
+    """Start the server with Modbus (and OPC UA) on free loopback ports; stop it after.
+
+    Modbus listens on port 0 and the fixture reads the port from the server's start lines: a
+    port picked free beforehand can be taken meanwhile (a CI run lost one that way).
+    """
+    opcua_port, control_port = free_ports(2)
+    control = f"tcp://127.0.0.1:{control_port}"
     lines = [
         "[telemetry]", "enabled = false",
         "[control]", f'endpoint = "{control}"',
         "[socketcand]", "port = 0",
-        "[modbus]", f"port = {modbus_port}",
+        "[modbus]", "port = 0",
         "[opcua]", f"enabled = {'true' if opcua else 'false'}",
         f'endpoint = "opc.tcp://127.0.0.1:{opcua_port}"',
         "[plc]", plc,
@@ -108,14 +112,19 @@ def bench(
     assert proc.stderr is not None
     want = "opcua" if opcua else "modbus"
     seen = []
+    modbus_port = 0
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         line = proc.stderr.readline()
         seen.append(line)
         if not line and proc.poll() is not None:
             pytest.fail(f"server exited {proc.returncode}: {''.join(seen)}")
-        if line.split() and line.split()[1:2] == [want]:
+        words = line.split()
+        if words[1:3] == ["modbus", "yes"]:  # "modbus yes tcp://127.0.0.1:PORT unit 1, ..."
+            modbus_port = int(words[3].rsplit(":", 1)[1])
+        if words[1:2] == [want]:
             break
+    assert modbus_port, "".join(seen)
     b = Bench(proc, modbus_port, opcua_port, control)
     try:
         if settle:  # the output speed controller's start transient: up to ~1.2 rad/s, over

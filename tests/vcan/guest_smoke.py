@@ -84,11 +84,13 @@ def _monitor(rows: list[dict], stop: threading.Event, every_s: float = 3.0) -> N
 def main() -> int:
     results: dict = {"channel": CHANNEL}
     env = {**os.environ}
+    # only the endpoints this smoke test uses: on one TCG vCPU every other one lengthens the
+    # endpoint process's start (a CI run passed its 60 s) and takes time from the cycle
     server = subprocess.Popen(
         [sys.executable, "-m", "bench_server", "run", "--can-interface", "socketcan",
          "--can-channel", CHANNEL, "--timing-log", "/tmp/vcan-smoke.bstl", "--control", CONTROL,
          "--telemetry", "tcp://127.0.0.1:*", "--socketcand-port", "0", "--modbus-port", "5020",
-         "--no-opcua"],
+         "--no-opcua", "--no-s7", "--no-hmi", "--no-doip"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     ok = False
