@@ -139,7 +139,11 @@ class FaultsKind(Endpoint):
 
         Answers to requests that came in while the cycle ran are made just after it: without
         this second release point their delay would be rounded up by most of a period.
+        Faults start and end here too, on the cycle's own time: the next cycle's frames meet
+        the same faults however late the drain runs (split mode, a loaded machine).
         """
+        if self.layer.pending:
+            self._step(station)
         now = time.monotonic_ns()
         self._work_ns = now - self._start_ns
         if self.proxies:
